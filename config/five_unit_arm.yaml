@@ -1,0 +1,41 @@
+# The paper's five-unit test arm: inclined units (L 30 mm, beta 30 deg, 10 teeth),
+# one tendon per joint, one flexible shaft. Unit parameters from the paper's Table I.
+name: five_unit_arm
+control_rate_hz: 250
+bus:
+  bitrate: 1000000
+  status_rate_hz: 125
+  heartbeat_rate_hz: 10
+  node_watchdog_s: 0.1
+safety:
+  heartbeat_timeout_s: 0.35
+  telemetry_timeout_s: 0.05
+chains:
+  - name: arm
+    unit_defaults: &unit
+      length_mm: 30
+      beta_deg: 30
+      teeth: 10
+      spine_outer_diameter_mm: 8
+      spine_inner_diameter_mm: 2
+      youngs_modulus_mpa: 115
+      tendon_radius_mm: 6
+      fulcrum_height_mm: 20
+    units: [{}, {}, {}, {}, {}]
+    tool_mm: [0, 0, 0]
+    shaft: &shaft
+      node_id: 16
+      max_speed_deg_s: 180
+      max_accel_deg_s2: 720
+      max_jerk_deg_s3: 7200
+      torque_limit_nmm: 200
+      position_tolerance_deg: 0.5
+    tendon_groups:
+      - &tendon {name: j1, joints: [1], node_id: 1,
+                 released_position_mm: 0.0, slack_position_mm: 2.0, locked_position_mm: 4.0,
+                 stiffness_n_per_mm: 20, engage_tension_n: 10, lock_tension_min_n: 30, max_tension_n: 60,
+                 max_speed_mm_s: 20, max_accel_mm_s2: 200, max_jerk_mm_s3: 4000}
+      - {<<: *tendon, name: j2, joints: [2], node_id: 2}
+      - {<<: *tendon, name: j3, joints: [3], node_id: 3}
+      - {<<: *tendon, name: j4, joints: [4], node_id: 4}
+      - {<<: *tendon, name: j5, joints: [5], node_id: 5}

@@ -1,0 +1,227 @@
+"""The CAN contract with the firmware: a codec on cantools over the checked-in ``plc.dbc``.
+
+``plc.dbc`` is the single source of frame layouts. Node-addressed messages carry the node id in
+the low 7 bits of the 11-bit identifier (frame id = base id + node id); the DBC lists each
+message at its base id.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cantools
+
+PROTOCOL_VERSION = (1, 0)  # (major, minor): a node of another major version is refused
+
+DBC_PATH = Path(__file__).with_name("plc.dbc")
+NODE_ID_BITS = 7
+NODE_ID_MASK = (1 << NODE_ID_BITS) - 1
+
+
+class ProtocolError(ValueError):
+    """A frame that cannot be encoded or decoded; the host counts and logs it, never crashes."""
+
+
+class NodeState(enum.IntEnum):
+    BOOT = 0
+    PRE_OPERATIONAL = 1
+    OPERATIONAL = 2
+    FAULT = 3
+
+
+class NodeKind(enum.IntEnum):
+    TENDON = 1
+    SHAFT = 2
+
+
+class Command(enum.IntEnum):
+    ENABLE = 1
+    DISABLE = 2
+    CLEAR_FAULTS = 3
+    IDENTIFY = 4  # the node answers with one Identify frame (reason REQUEST)
+
+
+class Mode(enum.IntEnum):
+    HOLD = 0
+    POSITION = 1
+
+
+class Fault(enum.IntFlag):
+    NONE = 0
+    WATCHDOG = 1 << 0
+    ESTOP = 1 << 1
+    OVER_TENSION = 1 << 2
+    STALL = 1 << 3
+    BAD_SETPOINT = 1 << 4
+    INTERNAL = 1 << 5
+
+
+SHAFT_FLAG_STALLED = 1 << 0
+
+
+class ParamId(enum.IntEnum):
+    """ParamRequest/ParamResponse ``param_id``; the unit of ``value`` depends on it (PARAM_UNITS)."""
+
+    MAX_TENSION = 1  # N, tendon nodes
+    MAX_SPEED = 2  # mm/s on a tendon node, rad/s on a shaft node
+    TORQUE_LIMIT = 3  # N·mm, shaft nodes
+    WATCHDOG_TIMEOUT = 4  # s, every node
+
+
+class ParamOp(enum.IntEnum):
+    READ = 0
+    WRITE = 1
+
+
+class ParamStatus(enum.IntEnum):
+    OK = 0
+    UNKNOWN_PARAM = 1  # no such parameter on this node kind
+    OUT_OF_RANGE = 2  # write refused: not positive, or beyond the node's hard limit
+    DENIED = 3  # write refused: node not PRE_OPERATIONAL
+    BAD_OP = 4
+
+
+class IdentifyReason(enum.IntEnum):
+    BOOT = 0
+    REQUEST = 1
+
+
+# (node kind, param) → unit of the ParamRequest/ParamResponse ``value`` signal; a pair not listed
+# answers UNKNOWN_PARAM.
+PARAM_UNITS: dict[tuple[NodeKind, ParamId], str] = {
+    (NodeKind.TENDON, ParamId.MAX_TENSION): "N",
+    (NodeKind.TENDON, ParamId.MAX_SPEED): "mm/s",
+    (NodeKind.TENDON, ParamId.WATCHDOG_TIMEOUT): "s",
+    (NodeKind.SHAFT, ParamId.MAX_SPEED): "rad/s",
+    (NodeKind.SHAFT, ParamId.TORQUE_LIMIT): "N.mm",
+    (NodeKind.SHAFT, ParamId.WATCHDOG_TIMEOUT): "s",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A raw CAN frame as the deterministic core sees it (no timestamps, no bus objects)."""
+
+    can_id: int
+    data: bytes
+
+    def __repr__(self) -> str:
+        return f"Frame(0x{self.can_id:03X}, {self.data.hex()})"
+
+
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    name: str
+    node_id: int
+    signals: dict[str, Any]
+
+
+_db = cantools.database.load_file(str(DBC_PATH), strict=True)
+_by_name = {m.name: m for m in _db.messages}
+_by_base_id = {m.frame_id: m for m in _db.messages}
+BROADCAST_IDS = frozenset({_by_name["EStop"].frame_id})
+
+ESTOP_ID = _by_name["EStop"].frame_id
+
+
+def _dbc_text_normalised(path: Path = DBC_PATH) -> bytes:
+    # Line endings normalised to LF, so a CRLF checkout hashes like the repository's file.
+    return path.read_bytes().replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+
+
+def dbc_hash() -> str:
+    """SHA-256 of the DBC text, first 8 hex digits: a node and the host must agree on it.
+
+    The text is hashed with line endings normalised to LF. The hash is never stored in the DBC
+    (the firmware gets it as ``PLC_DBC_HASH`` from ``c/plc_protocol_ids.h``, written by
+    ``tools/gen_c.py``), so it is not circular.
+    """
+    return hashlib.sha256(_dbc_text_normalised()).hexdigest()[:8]
+
+
+def dbc_hash_u32() -> int:
+    """``dbc_hash()`` as the uint32 the Identify frame's ``dbc_hash`` signal carries."""
+    return int(dbc_hash(), 16)
+
+
+def check_protocol_version(node_id: int, major: int, minor: int) -> None:
+    """Refuse a node of another major protocol version (from its Heartbeat or Identify)."""
+    if major != PROTOCOL_VERSION[0]:
+        raise ProtocolError(
+            f"node {node_id} speaks protocol {major}.{minor}, the host speaks "
+            f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}: major versions differ, node refused"
+        )
+
+
+def message_names() -> list[str]:
+    return [m.name for m in _db.messages]
+
+
+def message_length(name: str) -> int:
+    return _by_name[name].length
+
+
+def base_id(name: str) -> int:
+    """The message's identifier with node id 0 (for EStop: its one broadcast id)."""
+    return _by_name[name].frame_id
+
+
+def is_broadcast(name: str) -> bool:
+    return _by_name[name].frame_id in BROADCAST_IDS
+
+
+def frame_id(name: str, node_id: int = 0) -> int:
+    msg = _by_name[name]
+    if msg.frame_id in BROADCAST_IDS:
+        if node_id:
+            raise ProtocolError(f"{name} is a broadcast frame; it takes no node id (got {node_id})")
+        return msg.frame_id
+    if not 1 <= node_id <= NODE_ID_MASK:
+        raise ProtocolError(f"{name}: node id must be in [1, {NODE_ID_MASK}], got {node_id}")
+    return msg.frame_id | node_id
+
+
+def split_id(can_id: int) -> tuple[str, int]:
+    """Frame id → (message name, node id); unknown ids raise ProtocolError."""
+    if can_id in BROADCAST_IDS:
+        return _by_base_id[can_id].name, 0
+    base = can_id & ~NODE_ID_MASK
+    node = can_id & NODE_ID_MASK
+    msg = _by_base_id.get(base)
+    if msg is None or msg.frame_id in BROADCAST_IDS or node == 0:
+        raise ProtocolError(f"unknown frame id 0x{can_id:03X}")
+    return msg.name, node
+
+
+def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
+    try:
+        msg = _by_name[name]
+    except KeyError:
+        raise ProtocolError(f"unknown message {name!r}") from None
+    can_id = frame_id(name, node_id)
+    try:
+        data = msg.encode(signals, scaling=True, strict=True)
+    except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as e:
+        raise ProtocolError(f"cannot encode {name} for node {node_id}: {e}") from None
+    return Frame(can_id, bytes(data))
+
+
+def decode(frame: Frame) -> Decoded:
+    if not 0 <= frame.can_id <= 0x7FF:
+        raise ProtocolError(f"frame id 0x{frame.can_id:X} is not an 11-bit identifier")
+    name, node = split_id(frame.can_id)
+    msg = _by_name[name]
+    if len(frame.data) != msg.length:
+        raise ProtocolError(
+            f"{name} from node {node} (id 0x{frame.can_id:03X}): payload is {len(frame.data)} bytes, "
+            f"expected {msg.length}"
+        )
+    try:
+        signals = msg.decode(frame.data, decode_choices=False, scaling=True)
+    except Exception as e:  # cantools raises several kinds on garbage; all mean "bad frame"
+        raise ProtocolError(f"{name} from node {node}: cannot decode {frame.data.hex()}: {e}") from None
+    return Decoded(name, node, signals)

@@ -1,0 +1,523 @@
+"""Robot description: YAML → frozen dataclasses, strictly validated.
+
+Every error names the file and the key path, e.g.
+``config/pipe_robot.yaml: chains[0].units[3].beta_deg: must be in [0, 90), got 120``.
+Unknown keys are errors (Klipper-style strict config): a typo must not silently fall back
+to a default on a robot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config (or task) file is wrong; the message names the file and key path."""
+
+
+# ---------------------------------------------------------------------------------------------
+# dataclasses
+
+
+@dataclass(frozen=True)
+class UnitConfig:
+    length_mm: float
+    beta_rad: float
+    teeth: int
+    spine_outer_diameter_mm: float
+    spine_inner_diameter_mm: float
+    youngs_modulus_mpa: float
+    tendon_radius_mm: float
+    fulcrum_height_mm: float
+
+    @property
+    def tooth_rad(self) -> float:
+        return 2.0 * math.pi / self.teeth
+
+
+@dataclass(frozen=True)
+class TendonGroupConfig:
+    """One tendon and the linear actuator that pulls it; it locks/frees all its joints."""
+
+    name: str
+    chain: str
+    joints: tuple[int, ...]  # 1-based joint numbers within the chain
+    node_id: int
+    released_position_mm: float
+    locked_position_mm: float
+    slack_position_mm: float  # physical: tendon becomes taut past this actuator position
+    stiffness_n_per_mm: float  # physical: tendon stiffness once taut
+    engage_tension_n: float  # at or above: rings meshed (joint locked)
+    lock_tension_min_n: float  # a lock is verified only at or above this tension
+    max_tension_n: float
+    max_speed_mm_s: float
+    max_accel_mm_s2: float
+    max_jerk_mm_s3: float
+
+    @property
+    def is_multi_joint(self) -> bool:
+        return len(self.joints) > 1
+
+
+@dataclass(frozen=True)
+class ShaftConfig:
+    node_id: int
+    max_speed_rad_s: float
+    max_accel_rad_s2: float
+    max_jerk_rad_s3: float
+    torque_limit_nmm: float
+    position_tolerance_rad: float
+
+
+@dataclass(frozen=True)
+class ChainConfig:
+    name: str
+    units: tuple[UnitConfig, ...]
+    tool_mm: tuple[float, float, float]
+    shaft: ShaftConfig
+    groups: tuple[TendonGroupConfig, ...]
+    initial_q_rad: tuple[float, ...]
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.units)
+
+    @property
+    def teeth(self) -> int:
+        return self.units[0].teeth
+
+    @property
+    def tooth_rad(self) -> float:
+        return 2.0 * math.pi / self.teeth
+
+    def group_of_joint(self, joint: int) -> TendonGroupConfig:
+        for g in self.groups:
+            if joint in g.joints:
+                return g
+        raise KeyError(joint)
+
+    def geometry(self):
+        """The chain as the pure model layer sees it (plc_ctrl.model.ChainGeometry)."""
+        from plc_ctrl.model import ChainGeometry
+
+        u0 = self.units[0]
+        return ChainGeometry(
+            name=self.name,
+            length_mm=np.array([u.length_mm for u in self.units], dtype=float),
+            beta_rad=np.array([u.beta_rad for u in self.units], dtype=float),
+            teeth=self.teeth,
+            tool_mm=np.array(self.tool_mm, dtype=float),
+            spine_outer_diameter_mm=u0.spine_outer_diameter_mm,
+            spine_inner_diameter_mm=u0.spine_inner_diameter_mm,
+            youngs_modulus_mpa=u0.youngs_modulus_mpa,
+            tendon_radius_mm=u0.tendon_radius_mm,
+            fulcrum_height_mm=u0.fulcrum_height_mm,
+            joint_groups=tuple(tuple(j - 1 for j in g.joints) for g in self.groups),
+        )
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    heartbeat_timeout_s: float
+    telemetry_timeout_s: float
+    connect_timeout_s: float
+    release_timeout_s: float
+    lock_timeout_s: float
+    rotate_timeout_s: float
+    free_tension_n: float  # below this measured tension a tendon counts as released
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    bitrate: int
+    status_rate_hz: float
+    heartbeat_rate_hz: float
+    node_watchdog_s: float
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    path: str
+    name: str
+    control_rate_hz: float
+    bus: BusConfig
+    safety: SafetyConfig
+    chains: tuple[ChainConfig, ...]
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    def chain(self, name: str | None) -> ChainConfig:
+        if name is None:
+            if len(self.chains) != 1:
+                names = ", ".join(c.name for c in self.chains)
+                raise ConfigError(f"{self.path}: has {len(self.chains)} chains ({names}): name one with --chain")
+            return self.chains[0]
+        for c in self.chains:
+            if c.name == name:
+                return c
+        names = ", ".join(c.name for c in self.chains)
+        raise ConfigError(f"{self.path}: no chain named {name!r} (chains: {names})")
+
+    @property
+    def groups(self) -> tuple[TendonGroupConfig, ...]:
+        return tuple(g for c in self.chains for g in c.groups)
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return tuple(g.node_id for g in self.groups) + tuple(c.shaft.node_id for c in self.chains)
+
+
+# ---------------------------------------------------------------------------------------------
+# strict reader
+
+
+class _Reader:
+    """Pulls typed, range-checked values out of one mapping, remembering the key path."""
+
+    def __init__(self, file: str, path: str, data: Any):
+        self.file = file
+        self.path = path
+        if not isinstance(data, dict):
+            self.fail(f"must be a mapping, got {_kind(data)}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def where(self, key: str | None = None) -> str:
+        if key is None:
+            return self.path or "(top level)"
+        return f"{self.path}.{key}" if self.path else key
+
+    def fail(self, msg: str, key: str | None = None) -> None:
+        raise ConfigError(f"{self.file}: {self.where(key)}: {msg}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = ...) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                self.fail("missing required key", key)
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = ..., lo: float | None = None, hi: float | None = None,
+               lo_open: bool = False, hi_open: bool = False) -> float:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(f"must be a number, got {_kind(v)}", key)
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(f"must be finite, got {v}", key)
+        bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
+        bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
+        if bad_lo or bad_hi:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            lo_s = "-inf" if lo is None else _fmt(lo)
+            hi_s = "inf" if hi is None else _fmt(hi)
+            self.fail(f"must be in {left}{lo_s}, {hi_s}{right}, got {_fmt(v)}", key)
+        return v
+
+    def integer(self, key: str, default: Any = ..., lo: int | None = None, hi: int | None = None) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(f"must be an integer, got {_kind(v)}", key)
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            self.fail(f"must be in [{lo}, {hi}], got {v}", key)
+        return v
+
+    def string(self, key: str, default: Any = ...) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str) or not v:
+            self.fail(f"must be a non-empty string, got {_kind(v)}", key)
+        return v
+
+    def sequence(self, key: str, default: Any = ...) -> list:
+        v = self.raw(key, default)
+        if not isinstance(v, list):
+            self.fail(f"must be a list, got {_kind(v)}", key)
+        return v
+
+    def child(self, key: str, default: Any = ...) -> "_Reader":
+        return _Reader(self.file, self.where(key), self.raw(key, default))
+
+    def item(self, key: str, index: int, data: Any) -> "_Reader":
+        return _Reader(self.file, f"{self.where(key)}[{index}]", data)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used, key=str)
+        if unknown:
+            known = ", ".join(sorted(self.used))
+            self.fail(f"unknown key {unknown[0]!r} (known here: {known})", None)
+
+
+def _kind(v: Any) -> str:
+    if v is None:
+        return "nothing"
+    if isinstance(v, bool):
+        return f"boolean {v}"
+    if isinstance(v, str):
+        return f"string {v!r}"
+    if isinstance(v, (int, float)):
+        return f"number {v}"
+    if isinstance(v, list):
+        return "a list"
+    if isinstance(v, dict):
+        return "a mapping"
+    return type(v).__name__
+
+
+def _fmt(v: float) -> str:
+    return f"{v:g}"
+
+
+def load_yaml(path: str | Path) -> Any:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(e, "problem", None) or str(e)
+        raise ConfigError(f"{path}: {where}not valid YAML: {problem}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# sections
+
+_UNIT_DEFAULTS = {
+    # Table I of the paper; E is 100–130 MPa, we take the middle.
+    "spine_outer_diameter_mm": 8.0,
+    "spine_inner_diameter_mm": 2.0,
+    "youngs_modulus_mpa": 115.0,
+    "tendon_radius_mm": 6.0,
+    "fulcrum_height_mm": 20.0,
+}
+
+
+def _read_unit(r: _Reader, defaults: dict[str, Any]) -> UnitConfig:
+    merged = dict(defaults)
+    merged.update(r.data)
+    r.data = merged
+    u = UnitConfig(
+        length_mm=r.number("length_mm", lo=0, lo_open=True, hi=1000),
+        beta_rad=math.radians(r.number("beta_deg", lo=0, hi=90, hi_open=True)),
+        teeth=r.integer("teeth", lo=2, hi=360),
+        spine_outer_diameter_mm=r.number("spine_outer_diameter_mm", _UNIT_DEFAULTS["spine_outer_diameter_mm"],
+                                         lo=0, lo_open=True),
+        spine_inner_diameter_mm=r.number("spine_inner_diameter_mm", _UNIT_DEFAULTS["spine_inner_diameter_mm"], lo=0),
+        youngs_modulus_mpa=r.number("youngs_modulus_mpa", _UNIT_DEFAULTS["youngs_modulus_mpa"], lo=0, lo_open=True),
+        tendon_radius_mm=r.number("tendon_radius_mm", _UNIT_DEFAULTS["tendon_radius_mm"], lo=0, lo_open=True),
+        fulcrum_height_mm=r.number("fulcrum_height_mm", _UNIT_DEFAULTS["fulcrum_height_mm"], lo=0, lo_open=True),
+    )
+    if u.spine_inner_diameter_mm >= u.spine_outer_diameter_mm:
+        r.fail(f"must be less than spine_outer_diameter_mm ({_fmt(u.spine_outer_diameter_mm)}), "
+               f"got {_fmt(u.spine_inner_diameter_mm)}", "spine_inner_diameter_mm")
+    r.finish()
+    return u
+
+
+def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
+    name = r.string("name")
+    joints_raw = r.sequence("joints")
+    if not joints_raw:
+        r.fail("must name at least one joint", "joints")
+    joints = []
+    for i, j in enumerate(joints_raw):
+        if isinstance(j, bool) or not isinstance(j, int):
+            r.fail(f"must be a joint number, got {_kind(j)}", f"joints[{i}]")
+        if not 1 <= j <= n_joints:
+            r.fail(f"names joint {j}, but chain {chain!r} has joints 1..{n_joints}", f"joints[{i}]")
+        if j in joints:
+            r.fail(f"names joint {j} twice", f"joints[{i}]")
+        joints.append(j)
+    g = TendonGroupConfig(
+        name=name,
+        chain=chain,
+        joints=tuple(joints),
+        node_id=r.integer("node_id", lo=1, hi=127),
+        released_position_mm=r.number("released_position_mm", lo=-100, hi=100),
+        locked_position_mm=r.number("locked_position_mm", lo=-100, hi=100),
+        slack_position_mm=r.number("slack_position_mm", lo=-100, hi=100),
+        stiffness_n_per_mm=r.number("stiffness_n_per_mm", lo=0, lo_open=True),
+        engage_tension_n=r.number("engage_tension_n", lo=0, lo_open=True),
+        lock_tension_min_n=r.number("lock_tension_min_n", lo=0, lo_open=True),
+        max_tension_n=r.number("max_tension_n", lo=0, lo_open=True, hi=655),
+        max_speed_mm_s=r.number("max_speed_mm_s", lo=0, lo_open=True),
+        max_accel_mm_s2=r.number("max_accel_mm_s2", lo=0, lo_open=True),
+        max_jerk_mm_s3=r.number("max_jerk_mm_s3", lo=0, lo_open=True),
+    )
+    r.finish()
+    if g.released_position_mm > g.slack_position_mm:
+        r.fail(f"must be at or below slack_position_mm ({_fmt(g.slack_position_mm)}) so the tendon goes slack, "
+               f"got {_fmt(g.released_position_mm)}", "released_position_mm")
+    locked_tension = g.stiffness_n_per_mm * (g.locked_position_mm - g.slack_position_mm)
+    if locked_tension > g.max_tension_n:
+        r.fail(f"gives {_fmt(locked_tension)} N of tension, above max_tension_n {_fmt(g.max_tension_n)}",
+               "locked_position_mm")
+    if locked_tension < g.lock_tension_min_n:
+        r.fail(f"gives {_fmt(locked_tension)} N of tension, below lock_tension_min_n {_fmt(g.lock_tension_min_n)}",
+               "locked_position_mm")
+    if g.lock_tension_min_n < g.engage_tension_n:
+        r.fail(f"must be at least engage_tension_n ({_fmt(g.engage_tension_n)}), got {_fmt(g.lock_tension_min_n)}",
+               "lock_tension_min_n")
+    return g
+
+
+def _read_shaft(r: _Reader) -> ShaftConfig:
+    s = ShaftConfig(
+        node_id=r.integer("node_id", lo=1, hi=127),
+        max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=0, lo_open=True, hi=3600)),
+        max_accel_rad_s2=math.radians(r.number("max_accel_deg_s2", lo=0, lo_open=True)),
+        max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=0, lo_open=True)),
+        torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True, hi=3000),
+        position_tolerance_rad=math.radians(r.number("position_tolerance_deg", 0.5, lo=0, lo_open=True, hi=10)),
+    )
+    r.finish()
+    return s
+
+
+def _read_chain(r: _Reader) -> ChainConfig:
+    name = r.string("name")
+    defaults: dict[str, Any] = {}
+    if r.has("unit_defaults"):
+        dr = r.child("unit_defaults")
+        allowed = {"length_mm", "beta_deg", "teeth", *_UNIT_DEFAULTS}
+        for k in dr.data:
+            if k not in allowed:
+                dr.fail(f"unknown key {k!r} (known here: {', '.join(sorted(allowed))})")
+        defaults = dict(dr.data)
+    units_raw = r.sequence("units")
+    if not units_raw:
+        r.fail("must list at least one unit", "units")
+    units = []
+    for i, u in enumerate(units_raw):
+        if u is None:
+            u = {}
+        units.append(_read_unit(r.item("units", i, u), defaults))
+    teeth = {u.teeth for u in units}
+    if len(teeth) != 1:
+        r.fail(f"all units of a chain must have the same number of teeth, got {sorted(teeth)}", "units")
+    n = len(units)
+    tool = r.sequence("tool_mm", [0.0, 0.0, 0.0])
+    if len(tool) != 3 or any(isinstance(t, bool) or not isinstance(t, (int, float)) for t in tool):
+        r.fail(f"must be three numbers [x, y, z], got {tool!r}", "tool_mm")
+    shaft = _read_shaft(r.child("shaft"))
+    groups_raw = r.sequence("tendon_groups")
+    groups = [_read_group(r.item("tendon_groups", i, g), name, n) for i, g in enumerate(groups_raw)]
+    owner: dict[int, str] = {}
+    for i, g in enumerate(groups):
+        for j in g.joints:
+            if j in owner:
+                r.fail(f"joint {j} is already served by tendon group {owner[j]!r}", f"tendon_groups[{i}].joints")
+            owner[j] = g.name
+    missing = [j for j in range(1, n + 1) if j not in owner]
+    if missing:
+        r.fail(f"joints {missing} are served by no tendon group", "tendon_groups")
+    names = [g.name for g in groups]
+    for i, nm in enumerate(names):
+        if names.index(nm) != i:
+            r.fail(f"tendon group name {nm!r} is used twice", f"tendon_groups[{i}].name")
+    q0 = r.sequence("initial_q_deg", [0.0] * n)
+    if len(q0) != n or any(isinstance(q, bool) or not isinstance(q, (int, float)) for q in q0):
+        r.fail(f"must be {n} numbers, one per joint, got {q0!r}", "initial_q_deg")
+    tooth_deg = 360.0 / units[0].teeth
+    for i, q in enumerate(q0):
+        k = q / tooth_deg
+        if abs(k - round(k)) > 1e-9:
+            r.fail(f"must be a multiple of {_fmt(tooth_deg)}° (a tooth), got {_fmt(q)}", f"initial_q_deg[{i}]")
+    r.finish()
+    return ChainConfig(
+        name=name,
+        units=tuple(units),
+        tool_mm=(float(tool[0]), float(tool[1]), float(tool[2])),
+        shaft=shaft,
+        groups=tuple(groups),
+        initial_q_rad=tuple(math.radians(q) for q in q0),
+    )
+
+
+def _read_safety(r: _Reader) -> SafetyConfig:
+    s = SafetyConfig(
+        heartbeat_timeout_s=r.number("heartbeat_timeout_s", 0.35, lo=0, lo_open=True, hi=10),
+        telemetry_timeout_s=r.number("telemetry_timeout_s", 0.05, lo=0, lo_open=True, hi=10),
+        connect_timeout_s=r.number("connect_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
+        release_timeout_s=r.number("release_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
+        lock_timeout_s=r.number("lock_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
+        rotate_timeout_s=r.number("rotate_timeout_s", 10.0, lo=0, lo_open=True, hi=600),
+        free_tension_n=r.number("free_tension_n", 0.5, lo=0, lo_open=True),
+    )
+    r.finish()
+    return s
+
+
+def _read_bus(r: _Reader) -> BusConfig:
+    b = BusConfig(
+        bitrate=r.integer("bitrate", 1_000_000, lo=10_000, hi=1_000_000),
+        status_rate_hz=r.number("status_rate_hz", lo=1, hi=2000),
+        heartbeat_rate_hz=r.number("heartbeat_rate_hz", 10.0, lo=1, hi=100),
+        node_watchdog_s=r.number("node_watchdog_s", 0.1, lo=0.001, hi=10),
+    )
+    r.finish()
+    return b
+
+
+def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
+    r = _Reader(path, "", data)
+    name = r.string("name")
+    rate = r.number("control_rate_hz", lo=10, hi=2000)
+    bus = _read_bus(r.child("bus"))
+    safety = _read_safety(r.child("safety", {}))
+    chains_raw = r.sequence("chains")
+    if not chains_raw:
+        r.fail("must list at least one chain", "chains")
+    chains = [_read_chain(r.item("chains", i, c)) for i, c in enumerate(chains_raw)]
+    r.finish()
+    seen_chain: dict[str, int] = {}
+    for i, c in enumerate(chains):
+        if c.name in seen_chain:
+            r.fail(f"chain name {c.name!r} is used twice", f"chains[{i}].name")
+        seen_chain[c.name] = i
+    _check_node_ids(r, chains)
+    if safety.telemetry_timeout_s < 2.0 / bus.status_rate_hz:
+        r.fail(f"must be at least two status periods ({_fmt(2.0 / bus.status_rate_hz)} s at "
+               f"bus.status_rate_hz {_fmt(bus.status_rate_hz)}), got {_fmt(safety.telemetry_timeout_s)}",
+               "safety.telemetry_timeout_s")
+    if safety.heartbeat_timeout_s < 2.0 / bus.heartbeat_rate_hz:
+        r.fail(f"must be at least two heartbeat periods ({_fmt(2.0 / bus.heartbeat_rate_hz)} s), "
+               f"got {_fmt(safety.heartbeat_timeout_s)}", "safety.heartbeat_timeout_s")
+    if bus.node_watchdog_s < 3.0 / rate:
+        r.fail(f"must be at least three control periods ({_fmt(3.0 / rate)} s at {_fmt(rate)} Hz), "
+               f"got {_fmt(bus.node_watchdog_s)}", "bus.node_watchdog_s")
+    return RobotConfig(path=path, name=name, control_rate_hz=rate, bus=bus, safety=safety, chains=tuple(chains))
+
+
+def _check_node_ids(r: _Reader, chains: list[ChainConfig]) -> None:
+    owner: dict[int, str] = {}
+
+    def claim(node_id: int, where: str) -> None:
+        if node_id in owner:
+            r.fail(f"node id {node_id} is already used by {owner[node_id]}", where)
+        owner[node_id] = where
+
+    for ci, c in enumerate(chains):
+        for gi, g in enumerate(c.groups):
+            claim(g.node_id, f"chains[{ci}].tendon_groups[{gi}].node_id")
+        claim(c.shaft.node_id, f"chains[{ci}].shaft.node_id")
+
+
+def load_config(path: str | Path) -> RobotConfig:
+    return parse_config(load_yaml(path), str(path))

@@ -1,0 +1,27 @@
+"""Host-side safety limits and invariant checks (DESIGN.md §5), pure functions."""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+from plc_ctrl.config import ChainConfig, TendonGroupConfig
+
+
+def max_tendon_position_mm(g: TendonGroupConfig) -> float:
+    """The actuator position at which the tendon reaches its configured maximum tension."""
+    return g.slack_position_mm + g.max_tension_n / g.stiffness_n_per_mm
+
+
+def clamp_tendon_position_mm(g: TendonGroupConfig, position_mm: float) -> float:
+    """Invariant 2: never command a tendon position whose tension would exceed the maximum."""
+    return min(position_mm, max_tendon_position_mm(g))
+
+
+def shaft_may_turn(chain: ChainConfig, joints: Mapping[tuple[str, int], object]) -> bool:
+    """Invariant 1: the shaft turns only while exactly one joint of its chain is free, that joint
+    is ROTATING, and its tendon group serves it alone (a free multi-joint group never turns)."""
+    not_locked = [j for j in range(1, chain.n_joints + 1) if joints[(chain.name, j)].state != "LOCKED"]  # type: ignore[attr-defined]
+    if len(not_locked) != 1:
+        return False
+    j = not_locked[0]
+    return joints[(chain.name, j)].state == "ROTATING" and not chain.group_of_joint(j).is_multi_joint  # type: ignore[attr-defined]

@@ -1,0 +1,206 @@
+"""plcd: the asyncio shell around the deterministic Controller.
+
+- ``--sim --run TASK``: lockstep on a virtual clock, as fast as the CPU allows; exits when done.
+- otherwise: real time on ``time.monotonic()``, one tick per control period at absolute
+  deadlines (read → update → write), lateness and compute time measured, overruns counted and
+  skipped (never bunched); SIGINT/SIGTERM stop cleanly with all joints locked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plc_ctrl.config import ConfigError, RobotConfig, load_config
+from plc_ctrl.io.eventlog import EventLog
+from plc_ctrl.io.journal import JournalError
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.tasks import Task, load_task
+
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_USAGE = 2
+
+SPIN_S = 0.0015  # asyncio wakes ~0.6 ms late here (epoll rounds to ms): sleep short, spin the rest
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="plcd", description="PLC robot control daemon")
+    p.add_argument("--config", required=True, help="robot config YAML (config/*.yaml)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", action="store_true", help="simulated firmware on a virtual CAN bus")
+    src.add_argument("--interface", help="python-can interface for hardware, e.g. socketcan")
+    p.add_argument("--channel", help="CAN channel, e.g. can0 (with --interface)")
+    p.add_argument("--run", metavar="TASK", help="task file to execute, then exit")
+    p.add_argument("--state-dir", type=Path, help="directory for events.jsonl and journal.json")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--realtime", action="store_true", help="with --sim --run: run on the wall clock, not lockstep")
+    p.add_argument("--duration-s", type=float, help="real-time mode: stop by itself after this long")
+    p.add_argument("--max-sim-s", type=float, default=600.0, help="lockstep: give up after this much virtual time")
+    return p
+
+
+class LoopTiming:
+    """Per-tick lateness and compute time; overruns counted."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self.lateness_s: list[float] = []
+        self.compute_s: list[float] = []
+        self.overruns = 0
+        self.skipped_ticks = 0
+
+    def report(self) -> dict[str, Any]:
+        def pct(xs: list[float]) -> dict[str, float]:
+            if not xs:
+                return {}
+            a = np.asarray(xs) * 1e3
+            return {"p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
+                    "max_ms": round(float(a.max()), 3)}
+
+        return {"period_ms": round(self.period_s * 1e3, 3), "ticks": len(self.compute_s),
+                "lateness": pct(self.lateness_s), "compute": pct(self.compute_s),
+                "overruns": self.overruns, "skipped_ticks": self.skipped_ticks}
+
+
+async def _sleep_until(deadline: float) -> None:
+    remaining = deadline - time.monotonic()
+    if remaining > SPIN_S:
+        await asyncio.sleep(remaining - SPIN_S)
+    while time.monotonic() < deadline:
+        pass
+
+
+async def run_realtime(session: Session, duration_s: float | None = None) -> LoopTiming:
+    c = session.controller
+    period = session.cfg.period_s
+    timing = LoopTiming(period)
+    loop = asyncio.get_running_loop()
+    stop_signals = 0
+
+    def on_signal() -> None:
+        nonlocal stop_signals
+        stop_signals += 1
+        c.request_stop()
+        session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "count": stop_signals})
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal)
+    t0 = time.monotonic()
+    k = 0
+    try:
+        while True:
+            deadline = t0 + k * period
+            await _sleep_until(deadline)
+            woke = time.monotonic()
+            timing.lateness_s.append(woke - deadline)
+            session.tick(woke - t0)
+            done = time.monotonic()
+            timing.compute_s.append(done - woke)
+            if c.state == "STOPPED":
+                break
+            if c.state == "FAULT" and stop_signals:
+                break
+            if duration_s is not None and woke - t0 >= duration_s:
+                c.request_stop()
+            if session.opts.sim and c.state == "IDLE" and not c.busy and getattr(session, "exit_when_idle", False):
+                c.request_stop()
+            k += 1
+            behind = int((done - t0) / period) - k
+            if behind > 0:  # overrun: skip the missed deadlines rather than bunching ticks
+                timing.overruns += 1
+                timing.skipped_ticks += behind
+                k += behind
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    return timing
+
+
+def _print_human(result: dict[str, Any], task: Task | None) -> None:
+    name = result["robot"]
+    print(f"plcd: {name}: {'task ' + repr(task.name) if task else 'session'} ended in state {result['state']}"
+          + (f" — FAULT: {result['fault']}" if result.get("fault") else ""))
+    est, true = result["q_deg_estimated"], result["q_deg_true"]
+    if isinstance(est, dict):
+        for ch in est:
+            print(f"  {ch}: estimated {_deg(est[ch])}" + (f", simulator {_deg(true[ch])}" if true else "")
+                  + f", tip {result['tip_mm'][ch]} mm")
+    else:
+        print(f"  joints estimated {_deg(est)}" + (f", simulator {_deg(true)}" if true else ""))
+        print(f"  tip {result['tip_mm']} mm")
+    timing = f"{result['ticks']} ticks"
+    if "sim_s" in result:
+        timing += f", {result['sim_s']:.2f} s simulated"
+    timing += f", {result['wall_s']:.2f} s wall"
+    print(f"  {timing}; all joints locked: {result['all_locked']}")
+    for n in result.get("notes", []):
+        print(f"  note: {n}")
+
+
+def _deg(q: list[float]) -> str:
+    return "[" + ", ".join(f"{x:.1f}" for x in q) + "]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.interface and not args.channel:
+        print("plcd: --interface needs --channel (e.g. --interface socketcan --channel can0)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        cfg = load_config(args.config)
+        task = load_task(args.run, cfg) if args.run else None
+    except ConfigError as e:
+        print(f"plcd: {e}", file=sys.stderr)
+        return EXIT_USAGE
+
+    log_path = args.state_dir / "events.jsonl" if args.state_dir else None
+    log = EventLog(log_path, args.log_level)
+    wall0 = time.monotonic()
+    try:
+        session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
+                                              channel=args.channel, state_dir=args.state_dir, log=log))
+    except JournalError as e:
+        print(f"plcd: {e}", file=sys.stderr)
+        log.close()
+        return EXIT_USAGE
+    except Exception as e:  # the bus could not be opened, etc.
+        print(f"plcd: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
+        log.close()
+        return EXIT_FAULT
+    try:
+        if task:
+            session.submit(list(task.goals))
+        if args.sim and task and not args.realtime:
+            result = run_lockstep(session, args.max_sim_s)
+        else:
+            session.exit_when_idle = task is not None  # type: ignore[attr-defined]
+            timing = asyncio.run(run_realtime(session, args.duration_s))
+            result = session.summary()
+            result["loop"] = timing.report()
+        result["wall_s"] = round(time.monotonic() - wall0, 3)
+        if task:
+            result["task"] = task.name
+    finally:
+        session.close()
+        log.close()
+
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_human(result, task)
+    ok = result["state"] == "STOPPED" and result["goals_failed"] == 0
+    return EXIT_OK if ok else EXIT_FAULT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

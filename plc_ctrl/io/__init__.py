@@ -1,0 +1,1 @@
+"""The imperative shell's I/O: CAN bus port, event log, journal."""

@@ -1,0 +1,180 @@
+"""What the daemon wires around the Controller: bus ports, sim, event log, journal, results.
+
+``Session`` is shared by the lockstep harness (virtual clock, as fast as the CPU allows) and the
+real-time loop (monotonic clock, absolute deadlines). Both call ``tick(now_s)``:
+sim reads and steps → host reads → Controller.step → host writes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from firmware_protocol import Frame
+from plc_ctrl.config import RobotConfig
+from plc_ctrl.control.controller import Controller, Goal
+from plc_ctrl.io.bus import BusPort, new_virtual_channel, open_bus
+from plc_ctrl.io.eventlog import EventLog
+from plc_ctrl.io.journal import JournalState, JournalWriter, read_journal
+from plc_ctrl.sim import SimRobot
+
+TickHook = Callable[["Session", float, list[Frame]], None]
+
+
+@dataclass
+class SessionOptions:
+    sim: bool = True
+    interface: str = "virtual"
+    channel: str | None = None
+    state_dir: Path | None = None
+    log: EventLog | None = None
+    sim_protocol_version: tuple[int, int] | None = None
+    wrap_host_bus: Callable[[Any], Any] | None = None  # e.g. a fault-injecting wrapper
+
+
+class Session:
+    def __init__(self, cfg: RobotConfig, opts: SessionOptions):
+        self.cfg = cfg
+        self.opts = opts
+        self.log = opts.log
+        self.hooks: list[TickHook] = []
+        self.notes: list[str] = []
+        q0 = {c.name: list(c.initial_q_rad) for c in cfg.chains}
+        self.journal = None
+        if opts.state_dir is not None:
+            j = read_journal(opts.state_dir)
+            if j is not None and j.robot == cfg.name:
+                for chain, qd in j.q_deg.items():
+                    if chain in q0 and len(qd) == len(q0[chain]):
+                        q0[chain] = [math.radians(x) for x in qd]
+                if j.in_motion:
+                    self.notes.append(f"journal shows a move that did not finish: {j.in_motion}; "
+                                      f"the estimate of that joint is uncertain until verified")
+            self.journal = JournalWriter(opts.state_dir)
+        self._in_motion: dict[str, Any] | None = None
+        self.controller = Controller(cfg, q0)
+
+        channel = opts.channel or new_virtual_channel()
+        self.sim: SimRobot | None = None
+        self.sim_port: BusPort | None = None
+        if opts.sim:
+            kw = {} if opts.sim_protocol_version is None else {"protocol_version": opts.sim_protocol_version}
+            self.sim = SimRobot(cfg, {k: np.array(v) for k, v in q0.items()}, **kw)
+            self.sim_port = BusPort(open_bus("virtual", channel))
+        host_bus = open_bus("virtual" if opts.sim else opts.interface, channel, cfg.bus.bitrate)
+        if opts.wrap_host_bus is not None:
+            host_bus = opts.wrap_host_bus(host_bus)
+        self.host_port = BusPort(host_bus)
+        for n in self.notes:
+            self._log({"t": 0.0, "event": "journal_warning", "level": "warning", "message": n})
+
+    def submit(self, goals: list[Goal]) -> None:
+        self.controller.submit(goals)
+
+    def tick(self, now_s: float) -> list[Frame]:
+        if self.sim is not None and self.sim_port is not None:
+            self.sim.receive(self.sim_port.recv_all(), now_s)
+            self.sim_port.send(self.sim.step(now_s))
+        frames_in = self.host_port.recv_all()
+        frames_out = self.controller.step(now_s, frames_in)
+        self.host_port.send(frames_out)
+        events = self.controller.drain_events()
+        if events:
+            self._handle_events(events)
+        for hook in self.hooks:
+            hook(self, now_s, frames_out)
+        return frames_out
+
+    def _handle_events(self, events: list[dict[str, Any]]) -> None:
+        for e in events:
+            if e["event"] == "joint_release":
+                self._in_motion = {"chain": e["chain"], "joint": e["joint"]}
+                self._journal(e["t"])
+            elif e["event"] == "committed":
+                self._in_motion = None
+                self._journal(e["t"])
+            self._log(e)
+
+    def _journal(self, t: float) -> None:
+        if self.journal is not None:
+            self.journal.put(JournalState(self.cfg.name, self.controller.q_deg(), self._in_motion, t))
+
+    def _log(self, e: dict[str, Any]) -> None:
+        if self.log is not None:
+            self.log.emit(e)
+
+    def close(self) -> None:
+        self.host_port.close()
+        if self.sim_port is not None:
+            self.sim_port.close()
+        if self.journal is not None:
+            self.journal.close()
+
+    # -- results -----------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        from plc_ctrl.model.kinematics import chain_fk
+
+        c = self.controller
+        est = c.q_deg()
+        out: dict[str, Any] = {
+            "robot": self.cfg.name,
+            "state": c.state,
+            "fault": c.fault_reason,
+            "goals_done": c.goals_done,
+            "goals_failed": c.goals_failed,
+            "q_deg_estimated": est,
+            "q_deg_true": self.sim.q_deg() if self.sim else None,
+            "tip_mm": {},
+            "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
+            "robot_states": list(c.robot.history),
+            "all_locked": c.all_locked(),
+            "ticks": c.stats["ticks"],
+            "stats": dict(c.stats),
+            "bus": {"tx_frames": self.host_port.tx_frames, "tx_failures": self.host_port.tx_failures,
+                    "tx_dropped": self.host_port.tx_dropped, "rx_frames": self.host_port.rx_frames},
+            "notes": list(self.notes),
+        }
+        for chain in self.cfg.chains:
+            _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
+                            [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
+            out["tip_mm"][chain.name] = [round(float(x), 4) for x in p]
+        if len(self.cfg.chains) == 1:  # one chain: plain lists, as the CLI shapes promise
+            name = self.cfg.chains[0].name
+            out["chain"] = name
+            out["q_deg_estimated"] = est[name]
+            out["q_deg_true"] = self.sim.q_deg()[name] if self.sim else None
+            out["tip_mm"] = out["tip_mm"][name]
+            out["joint_states"] = out["joint_states"][name]
+        return out
+
+
+def run_lockstep(session: Session, max_sim_s: float = 600.0) -> dict[str, Any]:
+    """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time."""
+    c = session.controller
+    period = session.cfg.period_s
+    k = 0
+    fault_tick: int | None = None
+    while True:
+        now_s = k * period
+        session.tick(now_s)
+        k += 1
+        if c.state == "STOPPED":
+            break
+        if c.state == "FAULT":
+            # keep holding a moment so the hold setpoints reach the nodes, then give up
+            if fault_tick is None:
+                fault_tick = k
+            elif k - fault_tick > 5:
+                break
+        elif c.state == "IDLE" and not c.busy:
+            c.request_stop()
+        if now_s >= max_sim_s:
+            session._log({"t": now_s, "event": "sim_time_limit", "level": "error", "max_sim_s": max_sim_s})
+            break
+    out = session.summary()
+    out["sim_s"] = round(k * period, 6)
+    return out

@@ -1,0 +1,67 @@
+"""The simulated robot: firmware nodes speaking the real protocol, over a plant.
+
+``SimRobot`` is what the bus sees in place of the hardware. Feed it the host's frames with
+``receive`` and advance it with ``step(now_s)``, which returns the nodes' frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, Frame, ProtocolError, decode
+from plc_ctrl.config import RobotConfig
+
+from .nodes import ShaftNode, SimNode, TendonNode
+from .plant import PlantStep, SimChain
+
+__all__ = ["SimRobot", "SimChain", "PlantStep", "SimNode", "TendonNode", "ShaftNode"]
+
+
+class SimRobot:
+    def __init__(self, cfg: RobotConfig, q_rad: dict[str, np.ndarray] | None = None,
+                 protocol_version: tuple[int, int] = PROTOCOL_VERSION):
+        self.cfg = cfg
+        self.nodes: dict[int, SimNode] = {}
+        self.chains: dict[str, SimChain] = {}
+        self.bad_frames = 0
+        self.last_steps: list[PlantStep] = []
+        self._last_s: float | None = None
+        common = dict(heartbeat_rate_hz=cfg.bus.heartbeat_rate_hz, status_rate_hz=cfg.bus.status_rate_hz,
+                      watchdog_s=cfg.bus.node_watchdog_s, protocol_version=protocol_version)
+        for c in cfg.chains:
+            tendons = {}
+            for g in c.groups:
+                node = TendonNode(g.node_id, position_mm=g.locked_position_mm,
+                                  max_speed_mm_s=1.5 * g.max_speed_mm_s, max_tension_n=g.max_tension_n, **common)
+                tendons[g.name] = node
+                self.nodes[g.node_id] = node
+            shaft = ShaftNode(c.shaft.node_id, max_speed_rad_s=1.5 * c.shaft.max_speed_rad_s,
+                              torque_limit_nmm=c.shaft.torque_limit_nmm, **common)
+            self.nodes[c.shaft.node_id] = shaft
+            q0 = None if q_rad is None else q_rad.get(c.name)
+            self.chains[c.name] = SimChain(c, tendons, shaft, q0)
+
+    def receive(self, frames: list[Frame], now_s: float) -> None:
+        for f in frames:
+            try:
+                msg = decode(f)
+            except ProtocolError:
+                self.bad_frames += 1  # firmware drops what it cannot parse
+                continue
+            if f.can_id == ESTOP_ID:
+                for node in self.nodes.values():
+                    node.on_frame(msg, now_s)
+            elif msg.node_id in self.nodes:
+                self.nodes[msg.node_id].on_frame(msg, now_s)
+
+    def step(self, now_s: float) -> list[Frame]:
+        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
+        self._last_s = now_s
+        self.last_steps = [chain.step(now_s, dt_s) for chain in self.chains.values()]
+        out: list[Frame] = []
+        for node_id in sorted(self.nodes):
+            out.extend(self.nodes[node_id].tick(now_s))
+        return out
+
+    def q_deg(self) -> dict[str, list[float]]:
+        return {name: chain.q_deg() for name, chain in self.chains.items()}

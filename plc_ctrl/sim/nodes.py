@@ -1,0 +1,222 @@
+"""Simulated firmware nodes: the node state machine the real firmware must have.
+
+BOOT → PRE_OPERATIONAL on power-up; ENABLE → OPERATIONAL; a latched fault → FAULT until
+CLEAR_FAULTS (→ PRE_OPERATIONAL). The watchdog runs only in OPERATIONAL and is fed only by a
+valid setpoint for this node; expiry holds the actuator and latches WATCHDOG. An e-stop frame
+holds at once and latches ESTOP, without the host.
+"""
+
+from __future__ import annotations
+
+import abc
+
+from firmware_protocol import (
+    PROTOCOL_VERSION,
+    SHAFT_FLAG_STALLED,
+    Command,
+    Decoded,
+    Fault,
+    Frame,
+    Mode,
+    NodeKind,
+    NodeState,
+    encode,
+)
+
+_EPS_S = 1e-9
+
+
+class _Periodic:
+    """Fires at k·period on the node's clock, without float drift."""
+
+    def __init__(self, rate_hz: float, first_s: float = 0.0):
+        self.period_s = 1.0 / rate_hz
+        self.first_s = first_s
+        self.count = 0
+
+    def due(self, now_s: float) -> bool:
+        if now_s + _EPS_S >= self.first_s + self.count * self.period_s:
+            # skip missed periods rather than bursting
+            while now_s + _EPS_S >= self.first_s + self.count * self.period_s:
+                self.count += 1
+            return True
+        return False
+
+
+class SimNode(abc.ABC):
+    kind: NodeKind
+
+    def __init__(self, node_id: int, *, heartbeat_rate_hz: float, status_rate_hz: float, watchdog_s: float,
+                 protocol_version: tuple[int, int] = PROTOCOL_VERSION):
+        self.node_id = node_id
+        self.state = NodeState.BOOT
+        self.faults = Fault.NONE
+        self.protocol_version = protocol_version
+        self.watchdog_s = watchdog_s
+        self._heartbeat = _Periodic(heartbeat_rate_hz)
+        self._status = _Periodic(status_rate_hz)
+        self._hb_counter = 0
+        self._status_counter = 0
+        self._last_setpoint_s: float | None = None
+        self.silenced = False  # fault injection: the node sends nothing
+        self.setpoints_seen = 0
+
+    # -- host → node ---------------------------------------------------------------------
+    def on_frame(self, msg: Decoded, now_s: float) -> None:
+        if msg.name == "EStop":
+            self.latch(Fault.ESTOP)
+        elif msg.name == "NodeCommand":
+            self._on_command(int(msg.signals["command"]), now_s)
+        else:
+            self._on_message(msg, now_s)
+
+    def _on_command(self, command: int, now_s: float) -> None:
+        if command == Command.ENABLE and self.state == NodeState.PRE_OPERATIONAL:
+            self.hold()
+            self.state = NodeState.OPERATIONAL
+            self._last_setpoint_s = now_s
+        elif command == Command.DISABLE and self.state == NodeState.OPERATIONAL:
+            self.hold()
+            self.state = NodeState.PRE_OPERATIONAL
+        elif command == Command.CLEAR_FAULTS and self.state == NodeState.FAULT:
+            self.faults = Fault.NONE
+            self.hold()
+            self.state = NodeState.PRE_OPERATIONAL
+
+    def _on_message(self, msg: Decoded, now_s: float) -> None:  # overridden
+        pass
+
+    def accept_setpoint(self, now_s: float) -> bool:
+        """Whether a setpoint may act now; feeds the watchdog when it may."""
+        if self.state != NodeState.OPERATIONAL:
+            return False
+        self._last_setpoint_s = now_s
+        self.setpoints_seen += 1
+        return True
+
+    def latch(self, fault: Fault) -> None:
+        self.faults |= fault
+        self.hold()
+        self.state = NodeState.FAULT
+
+    def hold(self) -> None:  # overridden: stop where you are
+        pass
+
+    # -- node → host ---------------------------------------------------------------------
+    def tick(self, now_s: float) -> list[Frame]:
+        if self.state == NodeState.BOOT:
+            out = [self._heartbeat_frame()]
+            self.state = NodeState.PRE_OPERATIONAL
+            self._heartbeat.due(now_s)
+            return [] if self.silenced else out
+        if (self.state == NodeState.OPERATIONAL and self._last_setpoint_s is not None
+                and now_s - self._last_setpoint_s > self.watchdog_s + _EPS_S):
+            self.latch(Fault.WATCHDOG)
+        out = []
+        if self._status.due(now_s):
+            out.append(self._status_frame())
+            self._status_counter = (self._status_counter + 1) & 0xFF
+        if self._heartbeat.due(now_s):
+            out.append(self._heartbeat_frame())
+        return [] if self.silenced else out
+
+    def _heartbeat_frame(self) -> Frame:
+        f = encode("Heartbeat", self.node_id, state=int(self.state), fault_bits=int(self.faults),
+                   protocol_major=self.protocol_version[0], protocol_minor=self.protocol_version[1],
+                   node_kind=int(self.kind), counter=self._hb_counter)
+        self._hb_counter = (self._hb_counter + 1) & 0xFF
+        return f
+
+    @abc.abstractmethod
+    def _status_frame(self) -> Frame:
+        """This node's periodic status frame."""
+
+
+class TendonNode(SimNode):
+    """Position-controlled linear actuator; the plant sets ``tension_n`` from the tendon."""
+
+    kind = NodeKind.TENDON
+
+    def __init__(self, node_id: int, *, position_mm: float, max_speed_mm_s: float, max_tension_n: float,
+                 travel_mm: tuple[float, float] = (-5.0, 50.0), **kw):
+        super().__init__(node_id, **kw)
+        self.position_mm = float(position_mm)
+        self.target_mm = float(position_mm)
+        self.velocity_mm_s = 0.0
+        self.max_speed_mm_s = max_speed_mm_s
+        self.max_tension_n = max_tension_n
+        self.travel_mm = travel_mm
+        self.tension_n = 0.0
+        self.stuck = False  # fault injection: the actuator does not move
+
+    def _on_message(self, msg: Decoded, now_s: float) -> None:
+        if msg.name != "TendonSetpoint":
+            return
+        pos = float(msg.signals["position_mm"])
+        if not self.travel_mm[0] <= pos <= self.travel_mm[1]:
+            if self.state == NodeState.OPERATIONAL:
+                self.latch(Fault.BAD_SETPOINT)
+            return
+        if not self.accept_setpoint(now_s):
+            return
+        if int(msg.signals["mode"]) == Mode.POSITION:
+            self.target_mm = pos
+        else:
+            self.hold()
+
+    def hold(self) -> None:
+        self.target_mm = self.position_mm
+
+    def move(self, dt_s: float) -> None:
+        if self.stuck or dt_s <= 0:
+            self.velocity_mm_s = 0.0
+            return
+        step = max(-self.max_speed_mm_s * dt_s, min(self.max_speed_mm_s * dt_s, self.target_mm - self.position_mm))
+        self.position_mm += step
+        self.velocity_mm_s = step / dt_s
+
+    def check_limits(self) -> None:
+        if self.tension_n > self.max_tension_n and not self.faults & Fault.OVER_TENSION:
+            self.latch(Fault.OVER_TENSION)
+
+    def _status_frame(self) -> Frame:
+        return encode("TendonStatus", self.node_id, position_mm=round(self.position_mm, 3),
+                      velocity_mm_s=max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
+                      tension_n=max(0.0, min(655.35, round(self.tension_n, 2))), counter=self._status_counter)
+
+
+class ShaftNode(SimNode):
+    """Rotary motor at the chain's base; the plant decides whether the shaft can turn."""
+
+    kind = NodeKind.SHAFT
+
+    def __init__(self, node_id: int, *, max_speed_rad_s: float, torque_limit_nmm: float, **kw):
+        super().__init__(node_id, **kw)
+        self.angle_rad = 0.0
+        self.target_rad = 0.0
+        self.max_speed_rad_s = max_speed_rad_s
+        self.torque_limit_nmm = torque_limit_nmm
+        self.torque_nmm = 0.0
+        self.stalled = False
+
+    def _on_message(self, msg: Decoded, now_s: float) -> None:
+        if msg.name != "ShaftSetpoint":
+            return
+        if not self.accept_setpoint(now_s):
+            return
+        if int(msg.signals["mode"]) == Mode.POSITION:
+            self.target_rad = float(msg.signals["angle_rad"])
+        else:
+            self.hold()
+
+    def hold(self) -> None:
+        self.target_rad = self.angle_rad
+
+    def wanted_step_rad(self, dt_s: float) -> float:
+        lim = self.max_speed_rad_s * dt_s
+        return max(-lim, min(lim, self.target_rad - self.angle_rad))
+
+    def _status_frame(self) -> Frame:
+        return encode("ShaftStatus", self.node_id, angle_rad=round(self.angle_rad, 5),
+                      torque_nmm=max(-3276.8, min(3276.7, round(self.torque_nmm, 1))),
+                      flags=SHAFT_FLAG_STALLED if self.stalled else 0, counter=self._status_counter)
