@@ -1,0 +1,60 @@
+"""plc: model commands (fk, ik, stiffness, workspace), bus budget, and task checks.
+
+Every subcommand takes ``--config``; ``--chain`` may be left out when the config has one chain.
+Bad input prints one line naming what and where on stderr and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from plc_ctrl.config import ConfigError, load_config
+
+
+def load_chain(config_path: str, chain: str | None):
+    """config file + optional chain name → plc_ctrl.model.ChainGeometry (ConfigError if bad)."""
+    return load_config(config_path).chain(chain).geometry()
+
+
+def _cmd_check_task(args: argparse.Namespace) -> int:
+    from plc_ctrl.tasks import load_task
+
+    try:
+        cfg = load_config(args.config)
+        task = load_task(args.task, cfg)
+    except ConfigError as e:
+        print(f"plc: {e}", file=sys.stderr)
+        return 2
+    out = {"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True}
+    print(json.dumps(out) if args.json else f"{args.task}: ok: {len(task.goals)} steps, {task.joint_moves} joint moves")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from plc_ctrl import busload, model_cli
+
+    p = argparse.ArgumentParser(prog="plc", description="PLC robot tools: models, bus budget, task checks")
+    sub = p.add_subparsers(dest="command", required=True)
+    model_cli.register(sub, load_chain)
+    busload.register(sub)
+    ct = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
+    ct.add_argument("--config", required=True)
+    ct.add_argument("task")
+    ct.add_argument("--json", action="store_true")
+    ct.set_defaults(func=_cmd_check_task)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(f"plc: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

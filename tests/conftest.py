@@ -1,0 +1,91 @@
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from firmware_protocol import ProtocolError, decode
+from plc_ctrl.config import RobotConfig, load_config
+from plc_ctrl.control import safety
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = ROOT / "config"
+SHIPPED_CONFIGS = sorted(p.name for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def config_path(name: str) -> Path:
+    return CONFIG_DIR / name
+
+
+class InvariantChecker:
+    """DESIGN.md §5, asserted on every tick of a lockstep run (a tick hook)."""
+
+    def __init__(self, cfg: RobotConfig):
+        self.cfg = cfg
+        self.ticks = 0
+        self.shaft_moves = 0
+        self.tendon_setpoints = 0
+        self.max_commanded_tension_n = 0.0
+        self._groups = {g.node_id: g for g in cfg.groups}
+
+    def __call__(self, session: Session, now_s: float, frames_out) -> None:
+        self.ticks += 1
+        sim = session.sim
+        # 1. a chain's shaft turns only while exactly one of its joints is free
+        for st in sim.last_steps:
+            if st.shaft_delta_rad != 0.0:
+                self.shaft_moves += 1
+                assert len(st.free_joints) == 1, f"t={now_s}: chain {st.chain} shaft turned with free {st.free_joints}"
+                g = session.cfg.chain(st.chain).group_of_joint(st.free_joints[0])
+                assert not g.is_multi_joint
+        # 2. no commanded tension beyond the configured maximum
+        for f in frames_out:
+            try:
+                m = decode(f)
+            except ProtocolError:
+                continue
+            if m.name == "TendonSetpoint":
+                g = self._groups[m.node_id]
+                tension = max(0.0, g.stiffness_n_per_mm * (m.signals["position_mm"] - g.slack_position_mm))
+                self.tendon_setpoints += 1
+                self.max_commanded_tension_n = max(self.max_commanded_tension_n, tension)
+                assert tension <= g.max_tension_n + 1e-6, f"t={now_s}: {g.name} commanded {tension} N"
+        # 3. the estimate of a locked joint is a tooth index
+        c = session.controller
+        for (chain, j), jm in c.joints.items():
+            if jm.state == "LOCKED":
+                step = session.cfg.chain(chain).tooth_rad
+                k = c.q_rad[chain][j - 1] / step
+                assert abs(k - round(k)) < 1e-9, f"t={now_s}: locked {chain} joint {j} estimate off tooth"
+
+
+def lockstep(cfg: RobotConfig, goals, *, check=True, hooks=(), max_sim_s=120.0, **opts):
+    session = Session(cfg, SessionOptions(**opts))
+    checker = InvariantChecker(cfg)
+    if check:
+        session.hooks.append(checker)
+    session.hooks.extend(hooks)
+    session.submit(list(goals))
+    try:
+        result = run_lockstep(session, max_sim_s)
+    finally:
+        session.close()
+    return result, session, checker
+
+
+def wrap_deg(a: float) -> float:
+    return a % 360.0
+
+
+def assert_angles_equal(got, want, tol_deg=1e-6):
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        d = abs((g - w + 180.0) % 360.0 - 180.0)
+        assert d <= tol_deg, f"{got} != {want}"
+
+
+@pytest.fixture(params=SHIPPED_CONFIGS)
+def shipped_config(request) -> RobotConfig:
+    return load_config(config_path(request.param))

@@ -1,0 +1,213 @@
+"""The walking skeleton end to end: daemon code → virtual CAN → simulated firmware → back."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_protocol import Frame
+from plc_ctrl import daemon
+from plc_ctrl.config import load_config
+from plc_ctrl.control.controller import MoveJoint, Reconfigure
+from plc_ctrl.tasks import load_task
+
+from .conftest import CONFIG_DIR, ROOT, assert_angles_equal, config_path, lockstep
+
+TARGET_DEG = [36, 72, 0, 288, 144]
+
+
+def test_demo_end_to_end_json(capsys, tmp_path):
+    rc = daemon.main(["--config", str(config_path("five_unit_arm.yaml")), "--sim",
+                      "--run", str(CONFIG_DIR / "tasks" / "arm_reconfigure.yaml"), "--json",
+                      "--state-dir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    r = json.loads(out)
+    assert r["state"] == "STOPPED" and r["goals_done"] == 1 and r["goals_failed"] == 0
+    assert_angles_equal(r["q_deg_estimated"], TARGET_DEG)
+    assert_angles_equal(r["q_deg_true"], TARGET_DEG)
+    for key in ("tip_mm", "ticks", "sim_s", "wall_s", "joint_states"):
+        assert key in r
+    assert r["ticks"] > 100 and r["sim_s"] > 1.0
+    # per joint, the states it went through; joint 3 stays where it was
+    moved = ["LOCKED", "LOOSENING", "FREE", "ROTATING", "LOCKING", "LOCKED"]
+    assert r["joint_states"] == {"1": moved, "2": moved, "3": ["LOCKED"], "4": moved, "5": moved}
+    # the event log and the journal land in the state dir
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    assert kinds.count("joint_locked") == 4 and "goal_done" in kinds
+    rotations = [e["delta_deg"] for e in events if e["event"] == "joint_rotate"]
+    assert rotations == [36.0, 72.0, -72.0, 144.0]  # 288° goes the short way, as -72°
+    journal = json.loads((tmp_path / "journal.json").read_text())
+    assert_angles_equal(journal["q_deg"]["arm"], TARGET_DEG)
+    assert journal["in_motion"] is None
+
+
+def test_demo_tip_matches_forward_kinematics():
+    from plc_ctrl.model.kinematics import chain_fk
+
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    task = load_task(CONFIG_DIR / "tasks" / "arm_reconfigure.yaml", cfg)
+    r, _, _ = lockstep(cfg, task.goals)
+    _, p = chain_fk([math.radians(q) for q in TARGET_DEG], 30.0, math.radians(30.0))
+    assert r["tip_mm"] == pytest.approx(list(p), abs=1e-3)
+
+
+def test_demo_invariants_hold_on_every_tick():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    task = load_task(CONFIG_DIR / "tasks" / "arm_reconfigure.yaml", cfg)
+    r, _, chk = lockstep(cfg, task.goals)
+    assert r["state"] == "STOPPED"
+    assert chk.ticks == r["ticks"]
+    assert chk.shaft_moves > 100  # the shaft really turned, under the check
+    assert chk.tendon_setpoints > 1000
+    assert 30.0 <= chk.max_commanded_tension_n <= 60.0
+
+
+@pytest.mark.parametrize("config,chain,joint,q_deg", [
+    ("five_unit_arm.yaml", "arm", 2, 324),
+    ("gripper.yaml", "right", 3, 36),
+    ("pipe_robot.yaml", "pipe", 16, 108),
+])
+def test_one_joint_move_on_each_shipped_config(config, chain, joint, q_deg):
+    cfg = load_config(config_path(config))
+    r, session, chk = lockstep(cfg, [MoveJoint(chain, joint, math.radians(q_deg))])
+    assert r["state"] == "STOPPED" and r["goals_failed"] == 0, r["fault"]
+    est = session.controller.q_deg()
+    true = session.sim.q_deg()
+    for c in cfg.chains:
+        want = [0.0] * c.n_joints
+        if c.name == chain:
+            want[joint - 1] = q_deg
+        assert_angles_equal(est[c.name], want)
+        assert_angles_equal(true[c.name], want)
+    assert chk.shaft_moves > 0
+    assert r["all_locked"]
+
+
+def test_shipped_tasks_run_on_their_configs():
+    pairs = [("gripper.yaml", "gripper_fingertip.yaml"), ("pipe_robot.yaml", "pipe_front.yaml")]
+    for config, task_file in pairs:
+        cfg = load_config(config_path(config))
+        task = load_task(CONFIG_DIR / "tasks" / task_file, cfg)
+        r, _, _ = lockstep(cfg, task.goals)
+        assert r["state"] == "STOPPED" and r["goals_done"] == len(task.goals), (config, r["fault"])
+
+
+def _frame_log(cfg, goals):
+    frames: list[tuple[float, int, bytes]] = []
+
+    def record(session, now_s, frames_out):
+        frames.extend((now_s, f.can_id, f.data) for f in frames_out)
+
+    r, session, _ = lockstep(cfg, goals, hooks=[record])
+    return frames, r
+
+
+def test_determinism_identical_frame_sequence():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    goals = [Reconfigure("arm", tuple(math.radians(q) for q in TARGET_DEG))]
+    a, ra = _frame_log(cfg, goals)
+    b, rb = _frame_log(cfg, goals)
+    assert len(a) > 5000
+    assert a == b
+    assert ra["ticks"] == rb["ticks"]
+
+
+def test_determinism_controller_alone_same_inputs_same_outputs():
+    """Controller.step reads no clock: replaying the recorded inputs gives the same outputs."""
+    from plc_ctrl.control.controller import Controller
+
+    cfg = load_config(config_path("gripper.yaml"))
+    inputs: list[tuple[float, list[Frame]]] = []
+    outputs: list[list[Frame]] = []
+
+    def record(session, now_s, frames_out):
+        outputs.append(list(frames_out))
+
+    class Tap:
+        def __init__(self, session):
+            self.inner = session.host_port.recv_all
+            session.host_port.recv_all = self
+
+        def __call__(self):
+            got = self.inner()
+            inputs.append(got)
+            return got
+
+    from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+
+    session = Session(cfg, SessionOptions())
+    Tap(session)
+    session.hooks.append(record)
+    session.submit([MoveJoint("left", 2, math.radians(-36))])
+    run_lockstep(session, 60)
+    session.close()
+    replay = Controller(cfg)
+    replay.submit([MoveJoint("left", 2, math.radians(-36))])
+    period = cfg.period_s
+    for k, frames in enumerate(inputs):
+        assert replay.step(k * period, frames) == outputs[k], f"tick {k}"
+        if replay.state == "IDLE" and not replay.busy:  # the shell's stop, as run_lockstep does it
+            replay.request_stop()
+    assert replay.state == "STOPPED"
+    assert_angles_equal(replay.q_deg()["left"], [0, 324, 0])
+
+
+def test_realtime_daemon_sigterm_exits_cleanly_all_locked(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plc_ctrl.daemon", "--config", str(config_path("five_unit_arm.yaml")), "--sim",
+         "--json", "--state-dir", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env=env, text=True)
+    try:
+        # wait until the daemon is up (ready event in the log), then about a second of real time
+        deadline = time.monotonic() + 30
+        log = tmp_path / "events.jsonl"
+        while time.monotonic() < deadline:
+            if log.exists() and '"ready"' in log.read_text():
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("daemon never became ready")
+        time.sleep(1.0)
+        assert proc.poll() is None, "daemon exited on its own"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    r = json.loads(out)
+    assert r["state"] == "STOPPED"
+    assert r["all_locked"] is True
+    assert r["robot_states"][-2:] == ["STOPPING", "STOPPED"]
+    loop = r["loop"]
+    assert loop["ticks"] >= 200  # ≈ 1 s at 250 Hz, plus start-up
+    assert loop["period_ms"] == 4.0
+
+
+def test_daemon_bad_config_exits_2_with_message(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ncontrol_rate_hz: 250\n")
+    rc = daemon.main(["--config", str(bad), "--sim"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: bus: missing required key" in err
+
+
+def test_daemon_bad_task_exits_2_with_message(tmp_path, capsys):
+    bad = tmp_path / "task.yaml"
+    bad.write_text("name: t\nsteps:\n  - reconfigure: {chain: arm, q_deg: [0, 0, 40, 0, 0]}\n")
+    rc = daemon.main(["--config", str(config_path("five_unit_arm.yaml")), "--sim", "--run", str(bad)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "steps[0].reconfigure.q_deg[2]: must be a multiple of 36° (a tooth), got 40" in err
