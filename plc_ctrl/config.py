@@ -73,6 +73,10 @@ class ShaftConfig:
     max_jerk_rad_s3: float
     torque_limit_nmm: float
     position_tolerance_rad: float
+    # physical, used by the simulator: the flexible shaft's twist and the free joint's friction
+    torsional_stiffness_nmm_per_rad: float = 2000.0
+    friction_nmm: float = 20.0
+    stall_time_s: float = 0.2  # the node latches STALL after this long at the torque limit
 
 
 @dataclass(frozen=True)
@@ -385,8 +389,18 @@ def _read_shaft(r: _Reader) -> ShaftConfig:
         max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=0, lo_open=True)),
         torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True, hi=3000),
         position_tolerance_rad=math.radians(r.number("position_tolerance_deg", 0.5, lo=0, lo_open=True, hi=10)),
+        torsional_stiffness_nmm_per_rad=r.number("torsional_stiffness_nmm_per_rad", 2000.0, lo=0, lo_open=True),
+        friction_nmm=r.number("friction_nmm", 20.0, lo=0),
+        stall_time_s=r.number("stall_time_s", 0.2, lo=0, lo_open=True, hi=10),
     )
     r.finish()
+    lag_rad = s.friction_nmm / s.torsional_stiffness_nmm_per_rad
+    if s.friction_nmm >= s.torque_limit_nmm:
+        r.fail(f"must be below torque_limit_nmm ({_fmt(s.torque_limit_nmm)}) or no joint could ever turn, "
+               f"got {_fmt(s.friction_nmm)}", "friction_nmm")
+    if lag_rad > math.radians(5.0):
+        r.fail(f"with friction_nmm {_fmt(s.friction_nmm)} the shaft winds up {math.degrees(lag_rad):.1f}° "
+               f"before a joint turns; more than 5° would defeat dead reckoning", "torsional_stiffness_nmm_per_rad")
     return s
 
 

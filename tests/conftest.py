@@ -35,7 +35,7 @@ class InvariantChecker:
         sim = session.sim
         # 1. a chain's shaft turns only while exactly one of its joints is free
         for st in sim.last_steps:
-            if st.shaft_delta_rad != 0.0:
+            if st.motor_delta_rad != 0.0 or st.joint_delta_rad != 0.0:
                 self.shaft_moves += 1
                 assert len(st.free_joints) == 1, f"t={now_s}: chain {st.chain} shaft turned with free {st.free_joints}"
                 g = session.cfg.chain(st.chain).group_of_joint(st.free_joints[0])

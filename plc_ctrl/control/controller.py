@@ -80,6 +80,8 @@ class NodeMonitor:
     status: dict[str, float] = field(default_factory=dict)
     status_counter: int | None = None
     counter_gaps: int = 0
+    low_tension_samples: int = 0  # consecutive status samples below the engage threshold
+    high_tension_samples: int = 0  # consecutive status samples above the maximum
 
     def on_status(self, now_s: float, signals: dict[str, Any]) -> None:
         c = int(signals["counter"])
@@ -260,6 +262,11 @@ class Controller:
                             error=f"node {mon.node_id} ({mon.name}) sent {msg.name}, expected {expected}")
                 return
             mon.on_status(now_s, msg.signals)
+            g = self._group_of_node.get(mon.node_id)
+            if g is not None:
+                t = float(msg.signals["tension_n"])
+                mon.low_tension_samples = mon.low_tension_samples + 1 if t < g.engage_tension_n else 0
+                mon.high_tension_samples = mon.high_tension_samples + 1 if t > g.max_tension_n else 0
         # frames from other hosts (setpoints, commands) are not ours to act on
 
     # -- safety ------------------------------------------------------------------------------
@@ -295,6 +302,23 @@ class Controller:
             if mon.faults and st != "ENABLING":  # a clear takes a heartbeat to show
                 self._fault(f"node {mon.node_id} ({mon.name}) reports faults {_fault_names(mon.faults)}")
                 return
+
+    def _check_tendons(self) -> None:
+        """A locked group whose tension falls below engage (or rises past the maximum) for two
+        status samples in a row is a fault: a snapped tendon or an overload. One sample is a spike."""
+        for c in self.cfg.chains:
+            for g in c.groups:
+                mon = self.nodes[g.node_id]
+                if mon.high_tension_samples >= 2:
+                    self._fault(f"chain {c.name!r} group {g.name!r}: tension {self._tension(g):.1f} N above "
+                                f"max_tension_n {g.max_tension_n:g} N")
+                    return
+                locked = all(self.joints[(c.name, j)].state == "LOCKED" for j in g.joints)  # type: ignore[attr-defined]
+                if locked and mon.low_tension_samples >= 2:
+                    self._fault(f"chain {c.name!r} group {g.name!r}: lost tension while locked "
+                                f"({self._tension(g):.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
+                                f"joints {list(g.joints)} may be free")
+                    return
 
     def _ready_to_enable(self, mon: NodeMonitor) -> bool:
         return (mon.seen and mon.state == NodeState.PRE_OPERATIONAL and mon.protocol is not None
@@ -346,13 +370,18 @@ class Controller:
                 self.robot.prepared()  # type: ignore[attr-defined]
                 self._event("ready", q_deg=self.q_deg())
         elif st == "IDLE":
+            self._check_tendons()
+            if self.state == "FAULT":
+                return
             if self._stop_requested:
                 self.robot.stop()  # type: ignore[attr-defined]
             elif self.goals:
                 self.robot.start()  # type: ignore[attr-defined]
                 self._next_goal(now_s)
         elif st == "EXECUTING":
-            self._execute(now_s)
+            self._check_tendons()
+            if self.state == "EXECUTING":
+                self._execute(now_s)
         elif st == "STOPPING":
             # nodes go back to PRE_OPERATIONAL and hold; no watchdog trips when the host leaves
             for node_id in sorted(self.nodes):

@@ -11,10 +11,11 @@ import numpy as np
 from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, Frame, ProtocolError, decode
 from plc_ctrl.config import RobotConfig
 
+from .faults import PlantFault, check_against
 from .nodes import ShaftNode, SimNode, TendonNode
 from .plant import PlantStep, SimChain
 
-__all__ = ["SimRobot", "SimChain", "PlantStep", "SimNode", "TendonNode", "ShaftNode"]
+__all__ = ["SimRobot", "SimChain", "PlantStep", "PlantFault", "SimNode", "TendonNode", "ShaftNode"]
 
 
 class SimRobot:
@@ -26,6 +27,8 @@ class SimRobot:
         self.bad_frames = 0
         self.last_steps: list[PlantStep] = []
         self._last_s: float | None = None
+        self.faults: list[PlantFault] = []
+        self._spiked: set[int] = set()
         common = dict(heartbeat_rate_hz=cfg.bus.heartbeat_rate_hz, status_rate_hz=cfg.bus.status_rate_hz,
                       watchdog_s=cfg.bus.node_watchdog_s, protocol_version=protocol_version)
         for c in cfg.chains:
@@ -36,7 +39,7 @@ class SimRobot:
                 tendons[g.name] = node
                 self.nodes[g.node_id] = node
             shaft = ShaftNode(c.shaft.node_id, max_speed_rad_s=1.5 * c.shaft.max_speed_rad_s,
-                              torque_limit_nmm=c.shaft.torque_limit_nmm, **common)
+                              torque_limit_nmm=c.shaft.torque_limit_nmm, stall_time_s=c.shaft.stall_time_s, **common)
             self.nodes[c.shaft.node_id] = shaft
             q0 = None if q_rad is None else q_rad.get(c.name)
             self.chains[c.name] = SimChain(c, tendons, shaft, q0)
@@ -54,9 +57,43 @@ class SimRobot:
             elif msg.node_id in self.nodes:
                 self.nodes[msg.node_id].on_frame(msg, now_s)
 
+    def inject(self, fault: PlantFault, where: str = "fault") -> None:
+        check_against(fault, self, where)
+        self.faults.append(fault)
+
+    def _apply_faults(self, now_s: float) -> None:
+        for chain in self.chains.values():
+            chain.jammed[:] = False
+        for node in self.nodes.values():
+            if isinstance(node, TendonNode):
+                node.stuck = False
+            node.sensor_offset = {}
+        for i, f in enumerate(self.faults):
+            if not f.active(now_s):
+                continue
+            if f.kind == "tendon_snap":
+                for chain in self.chains.values():
+                    for gi, g in enumerate(chain.cfg.groups):
+                        if g.name == f.group:
+                            chain.snapped[gi] = True  # a broken tendon stays broken
+            elif f.kind == "stuck_actuator":
+                self.nodes[f.node].stuck = True  # type: ignore[union-attr, index]
+            elif f.kind == "jammed_joint":
+                self.chains[f.chain].jammed[f.joint - 1] = True  # type: ignore[index, operator]
+            elif f.kind == "sensor_bias":
+                node = self.nodes[f.node]  # type: ignore[index]
+                node.sensor_offset[f.signal] = node.sensor_offset.get(f.signal, 0.0) + f.value  # type: ignore[index]
+            elif f.kind == "sensor_spike" and i not in self._spiked:
+                node = self.nodes[f.node]  # type: ignore[index]
+                if node.status_due(now_s):
+                    node.sensor_offset[f.signal] = node.sensor_offset.get(f.signal, 0.0) + f.value  # type: ignore[index]
+                    self._spiked.add(i)
+
     def step(self, now_s: float) -> list[Frame]:
         dt_s = 0.0 if self._last_s is None else now_s - self._last_s
         self._last_s = now_s
+        if self.faults:
+            self._apply_faults(now_s)
         self.last_steps = [chain.step(now_s, dt_s) for chain in self.chains.values()]
         out: list[Frame] = []
         for node_id in sorted(self.nodes):

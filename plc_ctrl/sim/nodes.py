@@ -59,6 +59,7 @@ class SimNode(abc.ABC):
         self._status_counter = 0
         self._last_setpoint_s: float | None = None
         self.silenced = False  # fault injection: the node sends nothing
+        self.sensor_offset: dict[str, float] = {}  # fault injection: added to reported signals
         self.setpoints_seen = 0
 
     # -- host → node ---------------------------------------------------------------------
@@ -85,6 +86,14 @@ class SimNode(abc.ABC):
 
     def _on_message(self, msg: Decoded, now_s: float) -> None:  # overridden
         pass
+
+    def status_due(self, now_s: float) -> bool:
+        """Whether this tick's ``tick`` will send a status frame (without consuming it)."""
+        p = self._status
+        return now_s + _EPS_S >= p.first_s + p.count * p.period_s
+
+    def reading(self, signal: str, value: float) -> float:
+        return value + self.sensor_offset.get(signal, 0.0)
 
     def accept_setpoint(self, now_s: float) -> bool:
         """Whether a setpoint may act now; feeds the watchdog when it may."""
@@ -180,9 +189,10 @@ class TendonNode(SimNode):
             self.latch(Fault.OVER_TENSION)
 
     def _status_frame(self) -> Frame:
-        return encode("TendonStatus", self.node_id, position_mm=round(self.position_mm, 3),
+        return encode("TendonStatus", self.node_id, position_mm=round(self.reading("position_mm", self.position_mm), 3),
                       velocity_mm_s=max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
-                      tension_n=max(0.0, min(655.35, round(self.tension_n, 2))), counter=self._status_counter)
+                      tension_n=max(0.0, min(655.35, round(self.reading("tension_n", self.tension_n), 2))),
+                      counter=self._status_counter)
 
 
 class ShaftNode(SimNode):
@@ -190,8 +200,11 @@ class ShaftNode(SimNode):
 
     kind = NodeKind.SHAFT
 
-    def __init__(self, node_id: int, *, max_speed_rad_s: float, torque_limit_nmm: float, **kw):
+    def __init__(self, node_id: int, *, max_speed_rad_s: float, torque_limit_nmm: float, stall_time_s: float = 0.2,
+                 **kw):
         super().__init__(node_id, **kw)
+        self.stall_time_s = stall_time_s
+        self._stalled_for_s = 0.0
         self.angle_rad = 0.0
         self.target_rad = 0.0
         self.max_speed_rad_s = max_speed_rad_s
@@ -212,11 +225,18 @@ class ShaftNode(SimNode):
     def hold(self) -> None:
         self.target_rad = self.angle_rad
 
+    def update_stall(self, stalled: bool, dt_s: float) -> None:
+        """Held at the torque limit short of the target for stall_time_s → latch STALL and hold."""
+        self.stalled = stalled
+        self._stalled_for_s = self._stalled_for_s + dt_s if stalled else 0.0
+        if self._stalled_for_s > self.stall_time_s and not self.faults & Fault.STALL:
+            self.latch(Fault.STALL)
+
     def wanted_step_rad(self, dt_s: float) -> float:
         lim = self.max_speed_rad_s * dt_s
         return max(-lim, min(lim, self.target_rad - self.angle_rad))
 
     def _status_frame(self) -> Frame:
-        return encode("ShaftStatus", self.node_id, angle_rad=round(self.angle_rad, 5),
-                      torque_nmm=max(-3276.8, min(3276.7, round(self.torque_nmm, 1))),
+        return encode("ShaftStatus", self.node_id, angle_rad=round(self.reading("angle_rad", self.angle_rad), 5),
+                      torque_nmm=max(-3276.8, min(3276.7, round(self.reading("torque_nmm", self.torque_nmm), 1))),
                       flags=SHAFT_FLAG_STALLED if self.stalled else 0, counter=self._status_counter)

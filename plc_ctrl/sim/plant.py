@@ -25,13 +25,22 @@ class PlantStep:
     """What one physics step did to a chain, for the invariant checks."""
 
     chain: str
-    shaft_delta_rad: float  # how far the shaft (and so the driven joint) turned this step
+    motor_delta_rad: float  # how far the shaft motor turned this step
+    joint_delta_rad: float  # how far the driven joint turned this step
     free_joints: tuple[int, ...]  # 1-based, after the step's tendon update
     driven_joint: int | None
     ambiguous: bool
 
 
 class SimChain:
+    """One chain: tendons → engagement → the shaft's twist and the free joint's friction.
+
+    The flexible shaft is a torsional spring (``torsional_stiffness_nmm_per_rad``) between the
+    motor and the last unit. With one joint free, that joint turns once the twist torque beats
+    its Coulomb friction (``friction_nmm``): it lags the motor by friction/stiffness. With none
+    free the motor only winds the shaft up, to the node's torque limit: a stall.
+    """
+
     def __init__(self, cfg: ChainConfig, tendons: dict[str, TendonNode], shaft: ShaftNode,
                  q_rad: np.ndarray | None = None):
         self.cfg = cfg
@@ -43,13 +52,16 @@ class SimChain:
         for gi, g in enumerate(cfg.groups):
             for j in g.joints:
                 self._group_of_joint[j - 1] = gi
-        self.engaged = np.zeros(cfg.n_joints, dtype=bool)
+        self.twist_rad = 0.0  # motor angle minus the shaft's far end
+        self.snapped = np.zeros(len(cfg.groups), dtype=bool)  # fault injection: tendon broken
         self.jammed = np.zeros(cfg.n_joints, dtype=bool)  # fault injection: joint will not turn
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
         self.update_tensions()
         self.engaged = self._engaged_now()
 
     def group_tension_n(self, gi: int) -> float:
+        if self.snapped[gi]:
+            return 0.0
         g = self.cfg.groups[gi]
         node = self.tendons[g.name]
         return max(0.0, g.stiffness_n_per_mm * (node.position_mm - g.slack_position_mm))
@@ -70,31 +82,41 @@ class SimChain:
             node.check_limits()
         engaged = self._engaged_now()
         newly = engaged & ~self.engaged
-        if newly.any():
+        if newly.any():  # the ring cams onto the nearest tooth
             self.q_rad[newly] = np.round(self.q_rad[newly] / self.tooth_rad) * self.tooth_rad
         self.engaged = engaged
         free = np.flatnonzero(~engaged)
         free_joints = tuple(int(j) + 1 for j in free)
 
+        sc = self.cfg.shaft
+        k = sc.torsional_stiffness_nmm_per_rad
         want = self.shaft.wanted_step_rad(dt_s)
+        twist_try = self.twist_rad + want
         driven = None
-        delta = 0.0
+        joint_delta = 0.0
         ambiguous = False
-        self.shaft.stalled = False
-        self.shaft.torque_nmm = 0.0
-        if want != 0.0:
-            if len(free) == 0 or self.jammed[free[0]]:
-                self.shaft.stalled = True
-                self.shaft.torque_nmm = math.copysign(self.shaft.torque_limit_nmm, want)
-            else:
-                driven = int(free[0]) + 1
-                ambiguous = len(free) > 1
-                if ambiguous:
-                    self.ambiguous_events.append((now_s, free_joints, driven))
-                delta = want
-                self.shaft.angle_rad += delta
-                self.q_rad[free[0]] += delta
-        return PlantStep(self.cfg.name, delta, free_joints, driven, ambiguous)
+        if len(free) and not self.jammed[free[0]]:
+            driven = int(free[0]) + 1
+            ambiguous = len(free) > 1
+            slip_limit = sc.friction_nmm / k
+            if abs(twist_try) > slip_limit:  # the joint turns until friction balances the twist
+                joint_delta = twist_try - math.copysign(slip_limit, twist_try)
+                self.q_rad[free[0]] += joint_delta
+                twist_try -= joint_delta
+            if ambiguous and joint_delta != 0.0:
+                self.ambiguous_events.append((now_s, free_joints, driven))
+            motor_delta = want
+        else:
+            max_twist = self.shaft.torque_limit_nmm / k
+            clipped = max(-max_twist, min(max_twist, twist_try))
+            motor_delta = want - (twist_try - clipped)
+            twist_try = clipped
+        self.twist_rad = twist_try
+        self.shaft.angle_rad += motor_delta
+        self.shaft.torque_nmm = k * self.twist_rad
+        at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
+        self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
+        return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
 
     def q_deg(self) -> list[float]:
         """True joint angles in [0, 360), rounded to µdeg so a tooth reads as a clean number."""

@@ -1,0 +1,91 @@
+"""Plant and sensor faults for the simulator, scheduled on the simulation clock.
+
+Each fault is active on ``[start_s, end_s)``. Kinds:
+
+- ``tendon_snap``   (group): the tendon breaks: its tension is 0 from then on, its joints free.
+- ``stuck_actuator`` (node): a tendon actuator stops moving.
+- ``jammed_joint``  (chain, joint): the joint will not turn; driving it stalls the shaft.
+- ``sensor_bias``   (node, signal, value): a constant offset on one status signal.
+- ``sensor_spike``  (node, signal, value): the offset only on the first status sample in the window.
+
+Signals: ``tension_n`` or ``position_mm`` (tendon nodes), ``angle_rad`` or ``torque_nmm`` (shaft).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from plc_ctrl.config import ConfigError, _Reader
+
+if TYPE_CHECKING:
+    from . import SimRobot
+
+KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike")
+SIGNALS = {"tension_n", "position_mm", "angle_rad", "torque_nmm"}
+
+
+@dataclass(frozen=True)
+class PlantFault:
+    kind: str
+    start_s: float = 0.0
+    end_s: float = math.inf
+    group: str | None = None
+    node: int | None = None
+    chain: str | None = None
+    joint: int | None = None
+    signal: str | None = None
+    value: float = 0.0
+
+    def active(self, now_s: float) -> bool:
+        return self.start_s <= now_s < self.end_s
+
+
+def parse_plant_fault(r: _Reader) -> PlantFault:
+    kind = r.string("kind")
+    if kind not in KINDS:
+        r.fail(f"unknown plant fault {kind!r} (known: {', '.join(KINDS)})", "kind")
+    start = r.number("start_s", 0.0, lo=0)
+    end = r.number("end_s", math.inf, lo=0) if r.has("end_s") else math.inf
+    if end <= start:
+        r.fail(f"must be after start_s ({start:g}), got {end:g}", "end_s")
+    f: dict[str, Any] = {"kind": kind, "start_s": start, "end_s": end}
+    if kind == "tendon_snap":
+        f["group"] = r.string("group")
+    elif kind == "stuck_actuator":
+        f["node"] = r.integer("node", lo=1, hi=127)
+    elif kind == "jammed_joint":
+        f["chain"] = r.string("chain")
+        f["joint"] = r.integer("joint", lo=1, hi=1000)
+    else:
+        f["node"] = r.integer("node", lo=1, hi=127)
+        sig = r.string("signal")
+        if sig not in SIGNALS:
+            r.fail(f"unknown signal {sig!r} (known: {', '.join(sorted(SIGNALS))})", "signal")
+        f["signal"] = sig
+        f["value"] = r.number("value")
+    r.finish()
+    return PlantFault(**f)
+
+
+def check_against(fault: PlantFault, sim: "SimRobot", where: str) -> None:
+    """Refuse a fault that names a group, node, chain or joint the robot does not have."""
+    cfg = sim.cfg
+    if fault.group is not None and fault.group not in {g.name for g in cfg.groups}:
+        raise ConfigError(f"{where}.group: no tendon group {fault.group!r}")
+    if fault.node is not None and fault.node not in sim.nodes:
+        raise ConfigError(f"{where}.node: no node {fault.node}")
+    if fault.kind == "stuck_actuator" and fault.node in sim.nodes and sim.nodes[fault.node].kind.name != "TENDON":
+        raise ConfigError(f"{where}.node: node {fault.node} is not a tendon actuator")
+    if fault.chain is not None:
+        if fault.chain not in sim.chains:
+            raise ConfigError(f"{where}.chain: no chain {fault.chain!r}")
+        n = sim.chains[fault.chain].cfg.n_joints
+        if not 1 <= (fault.joint or 0) <= n:
+            raise ConfigError(f"{where}.joint: chain {fault.chain!r} has joints 1..{n}, got {fault.joint}")
+    if fault.signal is not None and fault.node in sim.nodes:
+        node = sim.nodes[fault.node]
+        ok = {"tension_n", "position_mm"} if node.kind.name == "TENDON" else {"angle_rad", "torque_nmm"}
+        if fault.signal not in ok:
+            raise ConfigError(f"{where}.signal: node {fault.node} ({node.kind.name.lower()}) has no {fault.signal!r}")

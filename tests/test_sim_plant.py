@@ -1,0 +1,171 @@
+"""The simulated plant and firmware: compliance, stall, and injected plant faults."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_protocol import Fault, NodeState
+from plc_ctrl.config import ConfigError, _Reader, load_config
+from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.sim import PlantFault, SimRobot
+from plc_ctrl.sim.faults import parse_plant_fault
+
+from .conftest import InvariantChecker, assert_angles_equal, config_path
+
+
+def arm():
+    return load_config(config_path("five_unit_arm.yaml"))
+
+
+def run_with_faults(cfg, goals, faults, max_sim_s=30.0, check=True, hooks=()):
+    session = Session(cfg, SessionOptions())
+    if check:
+        session.hooks.append(InvariantChecker(cfg))
+    session.hooks.extend(hooks)
+    for f in faults:
+        session.sim.inject(f)
+    session.submit(goals)
+    r = run_lockstep(session, max_sim_s)
+    session.close()
+    return r, session
+
+
+def enabled_sim(cfg):
+    sim = SimRobot(cfg)
+    for node in sim.nodes.values():
+        node.state = NodeState.OPERATIONAL
+        node._last_setpoint_s = 0.0
+        node.watchdog_s = 1e9
+    return sim
+
+
+def test_shaft_stalls_when_no_joint_is_free():
+    cfg = arm()
+    sim = enabled_sim(cfg)
+    shaft = sim.chains["arm"].shaft
+    shaft.target_rad = 1.0  # ask it to turn with every joint locked
+    dt = cfg.period_s
+    for k in range(1, 200):
+        sim.step(k * dt)
+    limit = cfg.chain(None).shaft.torque_limit_nmm
+    k_s = cfg.chain(None).shaft.torsional_stiffness_nmm_per_rad
+    assert shaft.torque_nmm == pytest.approx(limit)
+    assert shaft.angle_rad == pytest.approx(limit / k_s)  # wound up, no further
+    assert np.all(sim.chains["arm"].q_rad == 0.0)  # no joint turned
+    assert shaft.state == NodeState.FAULT and shaft.faults & Fault.STALL
+
+
+def test_free_joint_lags_the_motor_by_friction_over_stiffness():
+    cfg = arm()
+    sim = enabled_sim(cfg)
+    chain = sim.chains["arm"]
+    chain.tendons["j2"].target_mm = 0.0  # release joint 2
+    dt = cfg.period_s
+    k = 1
+    for k in range(1, 100):
+        sim.step(k * dt)
+    assert chain.engaged.tolist() == [True, False, True, True, True]
+    chain.shaft.target_rad = math.radians(30)
+    for k in range(k + 1, k + 300):
+        sim.step(k * dt)
+    sc = cfg.chain(None).shaft
+    lag = sc.friction_nmm / sc.torsional_stiffness_nmm_per_rad
+    assert chain.shaft.angle_rad == pytest.approx(math.radians(30))
+    assert chain.q_rad[1] == pytest.approx(math.radians(30) - lag)
+    assert chain.shaft.torque_nmm == pytest.approx(sc.friction_nmm)
+    # relocking cams it onto the nearest tooth (36°, since 30° - lag is nearer 36° than 0°)
+    chain.tendons["j2"].target_mm = 4.0
+    for k in range(k + 1, k + 200):
+        sim.step(k * dt)
+    assert chain.q_rad[1] == pytest.approx(math.radians(36))
+
+
+def test_two_free_joints_the_sim_picks_the_proximal_one_and_records_it():
+    cfg = arm()
+    sim = enabled_sim(cfg)
+    chain = sim.chains["arm"]
+    chain.tendons["j2"].target_mm = 0.0
+    chain.tendons["j4"].target_mm = 0.0
+    dt = cfg.period_s
+    for k in range(1, 100):
+        sim.step(k * dt)
+    chain.shaft.target_rad = math.radians(20)
+    for k in range(100, 300):
+        sim.step(k * dt)
+    assert chain.q_rad[1] > math.radians(15) and chain.q_rad[3] == 0.0
+    assert chain.ambiguous_events and chain.ambiguous_events[0][1:] == ((2, 4), 2)
+
+
+def test_tendon_snap_while_locked_latches_fault_and_stops_the_shaft():
+    """A tendon snapping mid-rotation frees a second joint: the plant breaks invariant 1 by itself.
+    The controller must notice within two status samples and stop the shaft."""
+    cfg = arm()
+    fault_at = []
+
+    def watch(session, now_s, frames_out):
+        if session.controller.state == "FAULT" and not fault_at:
+            fault_at.append(now_s)
+
+    r, session = run_with_faults(cfg, [MoveJoint("arm", 1, math.radians(72))],
+                                 [PlantFault("tendon_snap", start_s=0.8, group="j3")], check=False, hooks=[watch])
+    assert r["state"] == "FAULT"
+    assert "group 'j3': lost tension while locked" in r["fault"]
+    assert session.sim.chains["arm"].engaged[2] == False  # noqa: E712 — it really is free
+    # the tension falls over the next ticks; two status samples at 125 Hz, plus a tick, at most
+    assert 0.8 < fault_at[0] <= 0.8 + 3 / cfg.bus.status_rate_hz + cfg.period_s
+    assert session.sim.last_steps[0].motor_delta_rad == 0.0  # held
+
+
+def test_single_tension_spike_is_not_a_fault():
+    cfg = arm()
+    r, _ = run_with_faults(cfg, [MoveJoint("arm", 1, math.radians(36))],
+                           [PlantFault("sensor_spike", start_s=0.5, node=3, signal="tension_n", value=-40.0)])
+    assert r["state"] == "STOPPED" and r["goals_failed"] == 0
+
+
+def test_tension_bias_below_engage_is_a_fault():
+    cfg = arm()
+    r, _ = run_with_faults(cfg, [MoveJoint("arm", 1, math.radians(36))],
+                           [PlantFault("sensor_bias", start_s=0.5, node=4, signal="tension_n", value=-35.0)])
+    assert r["state"] == "FAULT" and "group 'j4': lost tension while locked" in r["fault"]
+
+
+def test_stuck_actuator_release_times_out():
+    cfg = arm()
+    r, _ = run_with_faults(cfg, [MoveJoint("arm", 2, math.radians(36))],
+                           [PlantFault("stuck_actuator", start_s=0.0, node=2)])
+    assert r["state"] == "FAULT"
+    assert "joint 2: tendon 'j2' did not release" in r["fault"]
+
+
+def test_jammed_joint_stalls_the_shaft_and_faults():
+    cfg = arm()
+    r, session = run_with_faults(cfg, [MoveJoint("arm", 5, math.radians(108))],
+                                 [PlantFault("jammed_joint", start_s=0.0, chain="arm", joint=5)])
+    assert r["state"] == "FAULT"
+    shaft = session.sim.chains["arm"].shaft
+    assert shaft.faults & Fault.STALL
+    assert "STALL" in r["fault"]
+    assert session.sim.chains["arm"].q_rad[4] == 0.0
+
+
+def test_plant_fault_parsing_errors():
+    def parse(d):
+        return parse_plant_fault(_Reader("s.yaml", "plant[0]", d))
+
+    assert parse({"kind": "tendon_snap", "group": "j1", "start_s": 1.0}) == PlantFault("tendon_snap", 1.0, group="j1")
+    with pytest.raises(ConfigError, match=r"s.yaml: plant\[0\].kind: unknown plant fault 'melt'"):
+        parse({"kind": "melt"})
+    with pytest.raises(ConfigError, match=r"s.yaml: plant\[0\].signal: unknown signal 'volts'"):
+        parse({"kind": "sensor_bias", "node": 1, "signal": "volts", "value": 1})
+    with pytest.raises(ConfigError, match=r"plant\[0\].end_s: must be after start_s \(2\), got 1"):
+        parse({"kind": "stuck_actuator", "node": 1, "start_s": 2, "end_s": 1})
+    sim = SimRobot(arm())
+    with pytest.raises(ConfigError, match=r"fault.group: no tendon group 'j9'"):
+        sim.inject(PlantFault("tendon_snap", group="j9"))
+    with pytest.raises(ConfigError, match=r"fault.signal: node 16 \(shaft\) has no 'tension_n'"):
+        sim.inject(PlantFault("sensor_bias", node=16, signal="tension_n", value=1))
