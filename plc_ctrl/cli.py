@@ -33,12 +33,13 @@ def _cmd_check_task(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from plc_ctrl import busload, model_cli
+    from plc_ctrl import busload, experiments, model_cli
 
     p = argparse.ArgumentParser(prog="plc", description="PLC robot tools: models, bus budget, task checks")
     sub = p.add_subparsers(dest="command", required=True)
     model_cli.register(sub, load_chain)
     busload.register(sub)
+    experiments.register(sub)
     ct = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
     ct.add_argument("--config", required=True)
     ct.add_argument("task")

@@ -211,3 +211,17 @@ def test_daemon_bad_task_exits_2_with_message(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "steps[0].reconfigure.q_deg[2]: must be a multiple of 36° (a tooth), got 40" in err
+
+
+@pytest.mark.parametrize("config", [p.name for p in sorted(CONFIG_DIR.glob("*.yaml"))])
+def test_every_shipped_config_moves_the_last_joint_of_every_chain(config):
+    """Golden batch over every shipped config: one tooth on each chain's last joint, all checked."""
+    cfg = load_config(config_path(config))
+    goals = [MoveJoint(c.name, c.n_joints, c.tooth_rad) for c in cfg.chains]
+    r, session, chk = lockstep(cfg, goals)
+    assert r["state"] == "STOPPED" and r["goals_done"] == len(goals), r["fault"]
+    for c in cfg.chains:
+        want = [0.0] * (c.n_joints - 1) + [360.0 / c.teeth]
+        assert_angles_equal(session.controller.q_deg()[c.name], want)
+        assert_angles_equal(session.sim.q_deg()[c.name], want)
+    assert chk.shaft_moves > 0

@@ -1,0 +1,22 @@
+# The paper's single-unit test bench (push experiment): one inclined unit on the base, its own
+# tendon, a shaft. Pushed sideways 20 mm above the ring's fulcrum by the bench's linear stage.
+name: bench_single_unit
+control_rate_hz: 250
+bus:
+  bitrate: 1000000
+  status_rate_hz: 125
+  heartbeat_rate_hz: 10
+  node_watchdog_s: 0.1
+chains:
+  - name: bench
+    unit_defaults: {length_mm: 30, beta_deg: 30, teeth: 10, youngs_modulus_mpa: 100,
+                    tendon_radius_mm: 6, fulcrum_height_mm: 20}
+    units: [{}]
+    shaft: {node_id: 16, max_speed_deg_s: 180, max_accel_deg_s2: 720, max_jerk_deg_s3: 7200,
+            torque_limit_nmm: 200}
+    tendon_groups:
+      # locked at 50 N, the highest tension of the paper's push experiment
+      - {name: j1, joints: [1], node_id: 1,
+         released_position_mm: 0.0, slack_position_mm: 2.0, locked_position_mm: 4.5,
+         stiffness_n_per_mm: 20, engage_tension_n: 10, lock_tension_min_n: 30, max_tension_n: 60,
+         max_speed_mm_s: 20, max_accel_mm_s2: 200, max_jerk_mm_s3: 4000}
