@@ -18,7 +18,7 @@ chains:
       teeth: 10
       spine_outer_diameter_mm: 8
       spine_inner_diameter_mm: 2
-      youngs_modulus_mpa: 115
+      youngs_modulus_mpa: 100
       tendon_radius_mm: 6
       fulcrum_height_mm: 20
     units: [{}, {}, {}, {}, {}]

@@ -61,6 +61,11 @@ class TendonGroupConfig:
     max_jerk_mm_s3: float
 
     @property
+    def locked_tension_n(self) -> float:
+        """The tension the tendon holds at its locked position."""
+        return self.stiffness_n_per_mm * (self.locked_position_mm - self.slack_position_mm)
+
+    @property
     def is_multi_joint(self) -> bool:
         return len(self.joints) > 1
 
@@ -123,6 +128,7 @@ class ChainConfig:
             tendon_radius_mm=u0.tendon_radius_mm,
             fulcrum_height_mm=u0.fulcrum_height_mm,
             joint_groups=tuple(tuple(j - 1 for j in g.joints) for g in self.groups),
+            lock_tension_n=np.array([self.group_of_joint(j).locked_tension_n for j in range(1, self.n_joints + 1)]),
         )
 
 
@@ -303,10 +309,11 @@ def load_yaml(path: str | Path) -> Any:
 # sections
 
 _UNIT_DEFAULTS = {
-    # Table I of the paper; E is 100–130 MPa, we take the middle.
+    # Table I of the paper. E is 100–130 MPa there; 100 reproduces the measured 15 N/mm firmed
+    # stiffness of one unit with the paper's (polar) second moment (docs/models.md).
     "spine_outer_diameter_mm": 8.0,
     "spine_inner_diameter_mm": 2.0,
-    "youngs_modulus_mpa": 115.0,
+    "youngs_modulus_mpa": 100.0,
     "tendon_radius_mm": 6.0,
     "fulcrum_height_mm": 20.0,
 }

@@ -1,0 +1,14 @@
+"""Pure numpy/scipy models of PLC robots (no I/O except the explicit workspace cache).
+
+- :mod:`.kinematics` -- unit and chain transforms, batched FK, :class:`ChainGeometry`
+- :mod:`.workspace`  -- enumeration of all N^n configurations, key map, k-d tree, metrics, cache
+- :mod:`.ik`         -- k-d tree IK (paper Alg. 2), exact meet-in-the-middle IK, tie-break costs
+- :mod:`.stiffness`  -- firmed compliance (eq. 12 and full beam chain), lever thresholds,
+  loosening stiffness, normalised stiffness
+- :mod:`.torsion`    -- spine and origami-skin twist
+
+See docs/models.md.
+"""
+from .kinematics import ChainGeometry, chain_fk, unit_transform
+
+__all__ = ["ChainGeometry", "chain_fk", "unit_transform"]

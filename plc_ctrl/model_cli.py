@@ -1,0 +1,298 @@
+"""`plc fk | ik | stiffness | workspace`: the model layer at the command line.
+
+``register(subparsers, load_chain)`` adds the four subcommands to an argparse subparsers
+object.  ``load_chain(config_path, chain_name_or_None)`` must return a
+:class:`plc_ctrl.model.ChainGeometry`.  Every subcommand stores its handler as
+``args.func``; ``args.func(args)`` prints the result (JSON with ``--json``, in the shapes of
+DESIGN.md section 7, else one human line) and returns the exit code: 0 on success, 2 on bad
+input (message on stderr, no traceback), 1 when an optional extra (matplotlib) is missing.
+
+Degrees exist only here (``*_deg``); everything passed to the model is in radians.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["register", "CliError"]
+
+
+class CliError(Exception):
+    """Bad input: reported on stderr, exit code 2."""
+
+
+# --------------------------------------------------------------------------- helpers
+def _round(x, nd=9):
+    return np.round(np.asarray(x, float), nd).tolist()
+
+
+def _deg_out(q_rad):
+    d = np.degrees(np.asarray(q_rad, float)) % 360.0
+    d = np.where(np.isclose(d, 360.0, atol=1e-9), 0.0, d)
+    return _round(d + 0.0, 9)
+
+
+def _finite(values, what):
+    a = np.asarray(values, float)
+    if not np.all(np.isfinite(a)):
+        raise CliError(f"{what}: values must be finite numbers, got {list(values)}")
+    return a
+
+
+def _angles(values_deg, geometry, what):
+    if values_deg is None:
+        return None
+    a = _finite(values_deg, what)
+    if a.shape != (geometry.n,):
+        raise CliError(
+            f"{what}: expected {geometry.n} angles for chain '{geometry.name}', got {len(a)}")
+    return np.radians(a)
+
+
+def _direction(values, what):
+    if values is None:
+        return None
+    u = _finite(values, what)
+    n = float(np.linalg.norm(u))
+    if n == 0.0:
+        raise CliError(f"{what}: direction must be non-zero")
+    return u / n
+
+
+def _emit(args, payload, human):
+    if getattr(args, "json", False):
+        print(json.dumps(payload))
+    else:
+        print(human)
+
+
+def _load(args, load_chain):
+    try:
+        geom = load_chain(args.config, args.chain)
+    except CliError:
+        raise
+    except (OSError, ValueError, KeyError, LookupError) as e:
+        raise CliError(f"{args.config}: {e}") from None
+    if geom is None:
+        raise CliError(f"{args.config}: no chain {args.chain!r}")
+    return geom
+
+
+def _wrap(handler, load_chain, name):
+    def run(args) -> int:
+        try:
+            return int(handler(args, _load(args, load_chain)) or 0)
+        except CliError as e:
+            print(f"plc {name}: {e}", file=sys.stderr)
+            return 2
+        except ValueError as e:  # model-level validation of user input
+            print(f"plc {name}: {e}", file=sys.stderr)
+            return 2
+        except _MissingExtra as e:
+            print(f"plc {name}: {e}", file=sys.stderr)
+            return 1
+
+    return run
+
+
+class _MissingExtra(Exception):
+    pass
+
+
+def _plot(fn, *a, **kw):
+    from . import plots
+
+    try:
+        return fn(plots)(*a, **kw)
+    except plots.MatplotlibMissing as e:
+        raise _MissingExtra(str(e)) from None
+
+
+def _common(p):
+    p.add_argument("--config", required=True, help="robot config YAML")
+    p.add_argument("--chain", default=None, help="chain name (optional when the config has one)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+# --------------------------------------------------------------------------- handlers
+def _fk(args, geom):
+    q = _angles(args.q_deg, geom, "--q-deg")
+    R, p = geom.fk(q)
+    payload = {"position_mm": _round(p), "rotation": _round(R), "chain": geom.name,
+               "q_deg": _deg_out(q)}
+    _emit(args, payload, f"{geom.name}: tip at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm")
+    return 0
+
+
+def _workspace_sets(geom, held_q_rad):
+    from .model.ik import joint_angle_sets
+
+    if geom.individually_controllable.all():
+        return joint_angle_sets(geom)
+    return joint_angle_sets(geom, np.zeros(geom.n) if held_q_rad is None else held_q_rad)
+
+
+def _ik(args, geom):
+    from .model.ik import solve_ik
+    from .model.workspace import load_or_build_workspace
+
+    target = _finite(args.target_mm, "--target-mm")
+    ref = _angles(args.reference_deg, geom, "--reference-deg")
+    if ref is None and not geom.individually_controllable.all():
+        raise CliError(
+            f"chain '{geom.name}' has multi-joint tendon groups: --reference-deg must give the "
+            "current angles of all joints")
+    direction = _direction(args.direction, "--direction")
+    if args.cost == "stiffness" and direction is None:
+        raise CliError("--cost stiffness needs --direction X Y Z")
+    ws = None
+    if args.cache and args.method in ("auto", "kdtree"):
+        from .model.ik import AUTO_ENUMERATION_LIMIT
+
+        sets = _workspace_sets(geom, ref)
+        if math.prod(len(s) for s in sets) <= AUTO_ENUMERATION_LIMIT or args.method == "kdtree":
+            ws, _ = load_or_build_workspace(geom, args.cache, angle_sets=sets)
+    r = solve_ik(geom, target, ref, method=args.method, cost=args.cost, direction=direction,
+                 workspace=ws, stiffness_model=args.model)
+    payload = {"q_deg": _deg_out(r.q_rad), "position_mm": _round(r.position_mm),
+               "error_mm": float(np.round(r.error_mm, 9)), "method": r.method,
+               "solutions": int(r.solutions), "cost": args.cost, "chain": geom.name}
+    q_txt = " ".join(f"{a:g}" for a in payload["q_deg"])
+    _emit(args, payload, f"{geom.name}: q = [{q_txt}] deg, error {r.error_mm:.3f} mm "
+                         f"({r.method}, {r.solutions} solution{'s' if r.solutions != 1 else ''})")
+    return 0
+
+
+def _stiffness(args, geom):
+    from .model import stiffness as st
+
+    q = _angles(args.q_deg, geom, "--q-deg")
+    if args.tension_n is not None:
+        if not math.isfinite(args.tension_n) or args.tension_n < 0:
+            raise CliError(f"--tension-n: must be >= 0, got {args.tension_n}")
+        tension = np.full(geom.n, float(args.tension_n))
+    else:
+        tension = np.asarray(geom.lock_tension_n, float)
+    direction = _direction(args.load_dir, "--load-dir")
+    C = st.firmed_compliance_q(geom, q, model=args.model)
+    k = st.stiffness_xyz_n_per_mm(C)
+    fth = st.joint_loosening_thresholds_n(geom, q, tension, direction=direction)
+    fth_out = [None if not np.isfinite(f) else float(np.round(f, 6)) for f in fth]
+    payload = {
+        "compliance_mm_per_n": _round(C, 12),
+        "stiffness_n_per_mm": {"x": float(k[0]), "y": float(k[1]), "z": float(k[2])},
+        "loosening_threshold_n": fth_out,
+        "tension_n": _round(tension, 6),
+        "load_direction": "worst" if direction is None else _round(direction),
+        "model": args.model,
+        "chain": geom.name,
+    }
+    if args.plot:
+        _plot(lambda m: m.plot_anisotropy, geom, [q], args.plot, model=args.model)
+        payload["plot"] = args.plot
+    weakest = int(np.nanargmin(np.where(np.isfinite(fth), fth, np.nan))) if np.isfinite(fth).any() else None
+    tail = (f"; weakest joint {weakest + 1} opens at {fth[weakest]:.1f} N" if weakest is not None else "")
+    _emit(args, payload, f"{geom.name}: k = ({k[0]:.3f}, {k[1]:.3f}, {k[2]:.3f}) N/mm along x, y, z{tail}")
+    return 0
+
+
+def _workspace(args, geom):
+    from .model.workspace import build_workspace, load_or_build_workspace
+
+    held = _angles(args.q_deg, geom, "--q-deg")
+    sets = _workspace_sets(geom, held)
+    M = math.prod(len(s) for s in sets)
+    if M > args.max_configurations:
+        raise CliError(
+            f"chain '{geom.name}': {M} configurations exceed --max-configurations "
+            f"{args.max_configurations}; IK uses meet-in-the-middle for such chains")
+    t0 = time.perf_counter()
+    cached = False
+    if args.cache:
+        ws, cached = load_or_build_workspace(geom, args.cache, angle_sets=sets)
+    else:
+        ws = build_workspace(geom, angle_sets=sets)
+    build_s = time.perf_counter() - t0
+    r = ws.resolution_mm()
+    o = ws.omnivariance_mm2()
+    payload = {"configurations": ws.configurations, "unique_positions": ws.unique_positions,
+               "resolution_mm": float(np.round(r, 9)), "omnivariance_mm2": float(np.round(o, 6)),
+               "build_s": float(np.round(build_s, 6)), "cached": bool(cached), "chain": geom.name,
+               "free_joints": [int(j) + 1 for j in range(geom.n) if len(sets[j]) > 1]}
+    if args.plot:
+        _plot(lambda m: m.plot_workspace, geom, ws, args.plot, model=args.model)
+        payload["plot"] = args.plot
+    _emit(args, payload, f"{geom.name}: {ws.configurations} configurations, {ws.unique_positions} "
+                         f"unique tips, resolution {r:.3f} mm, omnivariance {o:.1f} mm^2 "
+                         f"({build_s:.3f} s{', cached' if cached else ''})")
+    return 0
+
+
+# --------------------------------------------------------------------------- register
+def register(subparsers, load_chain):
+    """Add ``fk``, ``ik``, ``stiffness``, ``workspace`` to ``subparsers``."""
+    p = subparsers.add_parser("fk", help="forward kinematics: tip pose for joint angles")
+    _common(p)
+    p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q", help="joint angles (deg)")
+    p.set_defaults(func=_wrap(_fk, load_chain, "fk"))
+
+    p = subparsers.add_parser("ik", help="inverse kinematics: nearest tooth configuration")
+    _common(p)
+    p.add_argument("--target-mm", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"))
+    p.add_argument("--reference-deg", type=float, nargs="+", metavar="Q",
+                   help="reference / current joint angles (deg); default all 0")
+    p.add_argument("--method", choices=("auto", "kdtree", "mitm"), default="auto")
+    p.add_argument("--cost", choices=("reference", "moves", "stiffness"), default="reference")
+    p.add_argument("--direction", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="load direction for --cost stiffness")
+    p.add_argument("--model", choices=("paper", "beam"), default="paper", help="stiffness model")
+    p.add_argument("--cache", metavar="FILE.npz", help="workspace cache file")
+    p.set_defaults(func=_wrap(_ik, load_chain, "ik"))
+
+    p = subparsers.add_parser("stiffness", help="firmed stiffness and loosening thresholds")
+    _common(p)
+    p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q")
+    p.add_argument("--tension-n", type=float, default=None,
+                   help="tendon tension of every joint (N); default the chain's lock tension")
+    p.add_argument("--load-dir", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="tip load direction (world) for the thresholds; default the worst")
+    p.add_argument("--model", choices=("paper", "beam"), default="paper",
+                   help="paper eq. 12 or the full beam-chain model")
+    p.add_argument("--plot", metavar="FILE.png", help="anisotropy picture")
+    p.set_defaults(func=_wrap(_stiffness, load_chain, "stiffness"))
+
+    p = subparsers.add_parser("workspace", help="enumerate the discrete workspace")
+    _common(p)
+    p.add_argument("--q-deg", type=float, nargs="+", metavar="Q",
+                   help="angles of joints held by multi-joint tendon groups (deg), all n given")
+    p.add_argument("--cache", metavar="FILE.npz", help="workspace cache file")
+    p.add_argument("--max-configurations", type=int, default=10_000_000)
+    p.add_argument("--model", choices=("paper", "beam"), default="paper",
+                   help="stiffness model for the plot colours")
+    p.add_argument("--plot", metavar="FILE.png", help="point cloud coloured by stiffness")
+    p.set_defaults(func=_wrap(_workspace, load_chain, "workspace"))
+    return subparsers
+
+
+def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m plc_ctrl.model_cli`
+    """Stand-alone entry without the config loader: ``--config paper5`` etc. build the paper
+    arm with that many units (for quick experiments only)."""
+    from .model import ChainGeometry
+
+    def load(path, chain):
+        n = int(str(path).removeprefix("paper")) if str(path).startswith("paper") else 5
+        return ChainGeometry.paper_arm(n)
+
+    ap = argparse.ArgumentParser(prog="plc-model")
+    register(ap.add_subparsers(dest="command", required=True), load)
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
