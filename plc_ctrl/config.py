@@ -35,6 +35,7 @@ class UnitConfig:
     youngs_modulus_mpa: float
     tendon_radius_mm: float
     fulcrum_height_mm: float
+    tooth_height_mm: float = 1.0  # the ring must lift this far before the teeth let go
 
     @property
     def tooth_rad(self) -> float:
@@ -316,6 +317,7 @@ _UNIT_DEFAULTS = {
     "youngs_modulus_mpa": 100.0,
     "tendon_radius_mm": 6.0,
     "fulcrum_height_mm": 20.0,
+    "tooth_height_mm": 1.0,
 }
 
 
@@ -333,6 +335,7 @@ def _read_unit(r: _Reader, defaults: dict[str, Any]) -> UnitConfig:
         youngs_modulus_mpa=r.number("youngs_modulus_mpa", _UNIT_DEFAULTS["youngs_modulus_mpa"], lo=0, lo_open=True),
         tendon_radius_mm=r.number("tendon_radius_mm", _UNIT_DEFAULTS["tendon_radius_mm"], lo=0, lo_open=True),
         fulcrum_height_mm=r.number("fulcrum_height_mm", _UNIT_DEFAULTS["fulcrum_height_mm"], lo=0, lo_open=True),
+        tooth_height_mm=r.number("tooth_height_mm", _UNIT_DEFAULTS["tooth_height_mm"], lo=0, lo_open=True, hi=10),
     )
     if u.spine_inner_diameter_mm >= u.spine_outer_diameter_mm:
         r.fail(f"must be less than spine_outer_diameter_mm ({_fmt(u.spine_outer_diameter_mm)}), "

@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--interface", help="python-can interface for hardware, e.g. socketcan")
     p.add_argument("--channel", help="CAN channel, e.g. can0 (with --interface)")
     p.add_argument("--run", metavar="TASK", help="task file to execute, then exit")
+    p.add_argument("--scenario", metavar="FILE", help="with --sim: faults, loads and screws to inject (YAML)")
     p.add_argument("--state-dir", type=Path, help="directory for events.jsonl and journal.json")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -156,9 +157,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.interface and not args.channel:
         print("plcd: --interface needs --channel (e.g. --interface socketcan --channel can0)", file=sys.stderr)
         return EXIT_USAGE
+    if args.scenario and not args.sim:
+        print("plcd: --scenario needs --sim (faults are injected into the simulator)", file=sys.stderr)
+        return EXIT_USAGE
     try:
         cfg = load_config(args.config)
         task = load_task(args.run, cfg) if args.run else None
+        scenario = None
+        if args.scenario:
+            from plc_ctrl.sim.scenario import check_scenario, load_scenario
+
+            scenario = load_scenario(args.scenario)
+            check_scenario(scenario, cfg)
     except ConfigError as e:
         print(f"plcd: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -168,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     wall0 = time.monotonic()
     try:
         session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
-                                              channel=args.channel, state_dir=args.state_dir, log=log))
+                                              channel=args.channel, state_dir=args.state_dir, log=log,
+                                              scenario=scenario))
     except JournalError as e:
         print(f"plcd: {e}", file=sys.stderr)
         log.close()

@@ -34,6 +34,7 @@ class SessionOptions:
     log: EventLog | None = None
     sim_protocol_version: tuple[int, int] | None = None
     wrap_host_bus: Callable[[Any], Any] | None = None  # e.g. a fault-injecting wrapper
+    scenario: Any = None  # plc_ctrl.sim.scenario.Scenario: bus faults, plant faults, loads, screws
 
 
 class Session:
@@ -42,6 +43,7 @@ class Session:
         self.opts = opts
         self.log = opts.log
         self.hooks: list[TickHook] = []
+        self.now_s = 0.0
         self.notes: list[str] = []
         q0 = {c.name: list(c.initial_q_rad) for c in cfg.chains}
         self.journal = None
@@ -66,6 +68,17 @@ class Session:
             self.sim = SimRobot(cfg, {k: np.array(v) for k, v in q0.items()}, **kw)
             self.sim_port = BusPort(open_bus("virtual", channel))
         host_bus = open_bus("virtual" if opts.sim else opts.interface, channel, cfg.bus.bitrate)
+        self.fault_bus = None
+        if opts.scenario is not None:
+            from plc_ctrl.io.faultbus import FaultBus
+            from plc_ctrl.sim.scenario import apply_to_sim
+
+            if self.sim is None:
+                raise ValueError("a scenario needs the simulator (--sim)")
+            apply_to_sim(opts.scenario, self.sim)
+            if opts.scenario.bus:
+                host_bus = self.fault_bus = FaultBus(host_bus, opts.scenario.bus, seed=opts.scenario.seed,
+                                                     clock=lambda: self.now_s)
         if opts.wrap_host_bus is not None:
             host_bus = opts.wrap_host_bus(host_bus)
         self.host_port = BusPort(host_bus)
@@ -76,6 +89,7 @@ class Session:
         self.controller.submit(goals)
 
     def tick(self, now_s: float) -> list[Frame]:
+        self.now_s = now_s
         if self.sim is not None and self.sim_port is not None:
             self.sim.receive(self.sim_port.recv_all(), now_s)
             self.sim_port.send(self.sim.step(now_s))
@@ -138,6 +152,15 @@ class Session:
                     "tx_dropped": self.host_port.tx_dropped, "rx_frames": self.host_port.rx_frames},
             "notes": list(self.notes),
         }
+        if self.sim is not None:
+            out["sim"] = {
+                "slips": [{"t": t, "chain": name, "joint": j, "teeth": k}
+                          for name, ch in self.sim.chains.items() for (t, j, k) in ch.slip_events],
+                "ambiguous_shaft_moves": sum(len(ch.ambiguous_events) for ch in self.sim.chains.values()),
+                "bad_frames": self.sim.bad_frames,
+            }
+        if self.fault_bus is not None:
+            out["injected"] = dict(self.fault_bus.stats)
         for chain in self.cfg.chains:
             _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
                             [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
@@ -156,6 +179,7 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0) -> dict[str, Any]:
     """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time."""
     c = session.controller
     period = session.cfg.period_s
+    min_s = session.opts.scenario.duration_s if session.opts.scenario is not None else 0.0
     k = 0
     fault_tick: int | None = None
     while True:
@@ -170,7 +194,7 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0) -> dict[str, Any]:
                 fault_tick = k
             elif k - fault_tick > 5:
                 break
-        elif c.state == "IDLE" and not c.busy:
+        elif c.state == "IDLE" and not c.busy and now_s >= min_s:
             c.request_stop()
         if now_s >= max_sim_s:
             session._log({"t": now_s, "event": "sim_time_limit", "level": "error", "max_sim_s": max_sim_s})

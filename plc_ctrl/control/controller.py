@@ -30,6 +30,8 @@ from .states import JointModel, RobotModel, make_joint_machine, make_robot_machi
 from .trajectory import AxisLimits, Move
 
 _EPS = 1e-9
+OVERLOAD_MARGIN_N = 3.0  # a locked tendon this far above its locked tension is being stretched
+OVERLOAD_MARGIN_FRACTION = 0.1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,6 +84,8 @@ class NodeMonitor:
     counter_gaps: int = 0
     low_tension_samples: int = 0  # consecutive status samples below the engage threshold
     high_tension_samples: int = 0  # consecutive status samples above the maximum
+    overload_samples: int = 0  # consecutive status samples well above the locked tension
+    overloaded: bool = False
 
     def on_status(self, now_s: float, signals: dict[str, Any]) -> None:
         c = int(signals["counter"])
@@ -164,7 +168,7 @@ class Controller:
         self.goals_done = 0
         self.goals_failed = 0
         self.stats = {"ticks": 0, "protocol_errors": 0, "unknown_nodes": 0, "clamped_setpoints": 0,
-                      "frames_in": 0, "frames_out": 0}
+                      "frames_in": 0, "frames_out": 0, "overloads": 0}
         self._events: list[dict[str, Any]] = []
         self._now_s = 0.0
 
@@ -267,6 +271,8 @@ class Controller:
                 t = float(msg.signals["tension_n"])
                 mon.low_tension_samples = mon.low_tension_samples + 1 if t < g.engage_tension_n else 0
                 mon.high_tension_samples = mon.high_tension_samples + 1 if t > g.max_tension_n else 0
+                over = t > g.locked_tension_n + max(OVERLOAD_MARGIN_N, OVERLOAD_MARGIN_FRACTION * g.locked_tension_n)
+                mon.overload_samples = mon.overload_samples + 1 if over else 0
         # frames from other hosts (setpoints, commands) are not ours to act on
 
     # -- safety ------------------------------------------------------------------------------
@@ -314,6 +320,18 @@ class Controller:
                                 f"max_tension_n {g.max_tension_n:g} N")
                     return
                 locked = all(self.joints[(c.name, j)].state == "LOCKED" for j in g.joints)  # type: ignore[attr-defined]
+                if locked and mon.overload_samples >= 2 and not mon.overloaded:
+                    # the tendon stretches only when a load has tipped a ring open (lever model):
+                    # its teeth may have let go, so the estimate of those joints is in doubt
+                    mon.overloaded = True
+                    self.stats["overloads"] += 1
+                    self._event("tendon_overload", level="warning", chain=c.name, group=g.name,
+                                joints=list(g.joints), tension_n=round(self._tension(g), 2),
+                                locked_tension_n=round(g.locked_tension_n, 2))
+                elif mon.overloaded and mon.overload_samples == 0:
+                    mon.overloaded = False
+                    self._event("tendon_overload_cleared", chain=c.name, group=g.name,
+                                tension_n=round(self._tension(g), 2))
                 if locked and mon.low_tension_samples >= 2:
                     self._fault(f"chain {c.name!r} group {g.name!r}: lost tension while locked "
                                 f"({self._tension(g):.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
@@ -520,6 +538,12 @@ class Controller:
             if other.name != group.name and self._tension(other) < other.lock_tension_min_n:
                 self._fault(f"chain {chain.name!r}: cannot move joint {mv.joint}: group {other.name!r} is not locked "
                             f"(tension {self._tension(other):.1f} N < {other.lock_tension_min_n:g} N)")
+                return
+            if other.name != group.name and self.nodes[other.node_id].overloaded:
+                # an overloaded ring may be tipped clear of its teeth: releasing another joint
+                # would leave two free and the shaft would turn the wrong one
+                self._fault(f"chain {chain.name!r}: cannot move joint {mv.joint}: group {other.name!r} is overloaded "
+                            f"(tension {self._tension(other):.1f} N > locked {other.locked_tension_n:g} N)")
                 return
         self._active = _ActiveMove(mv, _MovePhase.RELEASE, now_s,
                                    tendon_move=self._tendon_move(group, group.released_position_mm, now_s))

@@ -581,6 +581,11 @@ def _read_match(r: _Reader) -> IdMatch:
     return None
 
 
+def parse_fault(r: _Reader) -> Fault:
+    """One bus fault from a scenario entry (strict: errors name the file and key path)."""
+    return _read_fault(r)
+
+
 def _read_fault(r: _Reader) -> Fault:
     kind = r.string("kind")
     if kind not in _KINDS:
@@ -635,5 +640,5 @@ def load_scenario(path: str | Path) -> Scenario:
 
 __all__ = [
     "BusOff", "Corrupt", "Delay", "Drop", "Duplicate", "Fault", "FaultBus", "FaultEvent", "Reorder",
-    "Scenario", "Silence", "by_message", "by_node", "load_scenario", "parse_scenario", "ConfigError",
+    "Scenario", "Silence", "by_message", "by_node", "load_scenario", "parse_fault", "parse_scenario", "ConfigError",
 ]

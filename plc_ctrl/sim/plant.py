@@ -17,6 +17,7 @@ import numpy as np
 
 from plc_ctrl.config import ChainConfig
 
+from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
 from .nodes import ShaftNode, TendonNode
 
 
@@ -52,10 +53,19 @@ class SimChain:
         for gi, g in enumerate(cfg.groups):
             for j in g.joints:
                 self._group_of_joint[j - 1] = gi
-        self.twist_rad = 0.0  # motor angle minus the shaft's far end
+        self.twist_rad = 0.0  # motor angle minus the shaft's far end (which turns with every joint)
         self.snapped = np.zeros(len(cfg.groups), dtype=bool)  # fault injection: tendon broken
         self.jammed = np.zeros(cfg.n_joints, dtype=bool)  # fault injection: joint will not turn
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
+        self.geometry = cfg.geometry()
+        self.loads: list[ExternalLoad] = []
+        self.screws: dict[int, Screw] = {}  # by 1-based joint
+        self.screw_turned_rad: dict[int, float] = {}
+        n = cfg.n_joints
+        self.load_state = LoadState(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n, bool))
+        self.slip_events: list[tuple[float, int, int]] = []  # (t, joint, teeth slipped)
+        self._lift_tooth = np.zeros(n, dtype=int)
+        self._tooth_height_mm = np.array([u.tooth_height_mm for u in cfg.units])
         self.update_tensions()
         self.engaged = self._engaged_now()
 
@@ -71,19 +81,52 @@ class SimChain:
             self.tendons[g.name].tension_n = self.group_tension_n(gi)
 
     def _engaged_now(self) -> np.ndarray:
-        engaged_group = np.array([self.tendons[g.name].tension_n >= g.engage_tension_n for g in self.cfg.groups])
-        return engaged_group[self._group_of_joint]
+        """Rings meshed: the group's (actuator-set) tension is at engage, and the load has not
+        lifted the ring clear of its teeth."""
+        engaged_group = np.array([self.group_tension_n(gi) >= g.engage_tension_n for gi, g in enumerate(self.cfg.groups)])
+        return engaged_group[self._group_of_joint] & ~self.load_state.lifted
+
+    def _apply_loads(self, now_s: float, dt_s: float) -> None:
+        """The lever model under the external loads: openings, tension rise, lift, slip."""
+        base = np.array([self.group_tension_n(gi) for gi in range(len(self.cfg.groups))])
+        per_joint_t = base[self._group_of_joint]
+        meshed = per_joint_t >= np.array([self.cfg.groups[gi].engage_tension_n for gi in self._group_of_joint])
+        was_lifted = self.load_state.lifted
+        ls = joint_loads(self.geometry, self.q_rad, meshed, per_joint_t, self.loads, now_s)
+        ls.lifted = 2.0 * self.geometry.fulcrum_mm * ls.opening_rad >= self._tooth_height_mm
+        started = ls.lifted & ~was_lifted
+        self._lift_tooth[started] = np.round(self.q_rad[started] / self.tooth_rad).astype(int)
+        spin = ls.lifted & (np.abs(ls.axial_moment_nmm) > self.cfg.shaft.friction_nmm)
+        turn = np.sign(ls.axial_moment_nmm[spin]) * SLIP_RATE_RAD_S * dt_s
+        self.q_rad[spin] += turn
+        self.twist_rad -= float(np.sum(turn))  # the shaft is fixed to the last unit
+        self.load_state = ls
+        for gi, g in enumerate(self.cfg.groups):
+            rise = float(sum(ls.tension_rise_n[j - 1] for j in g.joints))
+            self.tendons[g.name].tension_n = base[gi] + rise
+
+    def _record_reseats(self, now_s: float, newly: np.ndarray, was_lifted: np.ndarray) -> None:
+        for j in np.flatnonzero(newly & was_lifted):
+            teeth = int(round(self.q_rad[j] / self.tooth_rad)) - int(self._lift_tooth[j])
+            if teeth:
+                self.slip_events.append((now_s, int(j) + 1, teeth))
 
     def step(self, now_s: float, dt_s: float) -> PlantStep:
         for node in self.tendons.values():
             node.move(dt_s)
         self.update_tensions()
+        was_lifted = self.load_state.lifted
+        if self.loads or was_lifted.any():
+            self._apply_loads(now_s, dt_s)
         for node in self.tendons.values():
             node.check_limits()
         engaged = self._engaged_now()
         newly = engaged & ~self.engaged
-        if newly.any():  # the ring cams onto the nearest tooth
-            self.q_rad[newly] = np.round(self.q_rad[newly] / self.tooth_rad) * self.tooth_rad
+        if newly.any():  # the ring cams onto the nearest tooth, turning the shaft's end with it
+            snapped = np.round(self.q_rad[newly] / self.tooth_rad) * self.tooth_rad
+            self.twist_rad -= float(np.sum(snapped - self.q_rad[newly]))
+            self.q_rad[newly] = snapped
+            self._record_reseats(now_s, newly, was_lifted)
         self.engaged = engaged
         free = np.flatnonzero(~engaged)
         free_joints = tuple(int(j) + 1 for j in free)
@@ -91,32 +134,54 @@ class SimChain:
         sc = self.cfg.shaft
         k = sc.torsional_stiffness_nmm_per_rad
         want = self.shaft.wanted_step_rad(dt_s)
-        twist_try = self.twist_rad + want
+        # the motor cannot twist the shaft past its torque limit: it stops short (a stall)
+        max_twist = self.shaft.torque_limit_nmm / k
+        twist_try = max(-max_twist, min(max_twist, self.twist_rad + want))
+        motor_delta = twist_try - self.twist_rad
         driven = None
         joint_delta = 0.0
         ambiguous = False
         if len(free) and not self.jammed[free[0]]:
             driven = int(free[0]) + 1
             ambiguous = len(free) > 1
-            slip_limit = sc.friction_nmm / k
-            if abs(twist_try) > slip_limit:  # the joint turns until friction balances the twist
-                joint_delta = twist_try - math.copysign(slip_limit, twist_try)
+            joint_delta = self._joint_turn_rad(driven, k * twist_try, k)
+            if joint_delta != 0.0:
                 self.q_rad[free[0]] += joint_delta
                 twist_try -= joint_delta
-            if ambiguous and joint_delta != 0.0:
-                self.ambiguous_events.append((now_s, free_joints, driven))
-            motor_delta = want
-        else:
-            max_twist = self.shaft.torque_limit_nmm / k
-            clipped = max(-max_twist, min(max_twist, twist_try))
-            motor_delta = want - (twist_try - clipped)
-            twist_try = clipped
+                if driven in self.screws:
+                    self.screw_turned_rad[driven] = self.screw_turned_rad.get(driven, 0.0) + joint_delta
+                if ambiguous:
+                    self.ambiguous_events.append((now_s, free_joints, driven))
         self.twist_rad = twist_try
         self.shaft.angle_rad += motor_delta
         self.shaft.torque_nmm = k * self.twist_rad
         at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
         self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
         return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
+
+    def _joint_turn_rad(self, joint: int, torque_nmm: float, k_nmm_per_rad: float) -> float:
+        """How far the free joint turns under the shaft's torque: until the twist left in the
+        shaft balances its friction (and its screw, solved implicitly as the screw seats)."""
+        friction = self.cfg.shaft.friction_nmm
+        screw = self.screws.get(joint)
+        sign = math.copysign(1.0, torque_nmm)
+        if screw is None:
+            excess = abs(torque_nmm) - friction
+            return sign * excess / k_nmm_per_rad if excess > 0 else 0.0
+        turned = abs(self.screw_turned_rad.get(joint, 0.0))
+        r0 = friction + screw.run_torque_nmm
+        excess = abs(torque_nmm) - r0 - screw.seat_stiffness_nmm_per_rad * max(0.0, turned - screw.seat_after_rad)
+        if excess <= 0:
+            return 0.0
+        free_run = excess / k_nmm_per_rad
+        if turned + free_run <= screw.seat_after_rad:
+            return sign * free_run
+        # part or all of the turn is against the seating screw: k (x - d) = r0 + ks (turned + d - seat)
+        to_seat = max(0.0, screw.seat_after_rad - turned)
+        already = screw.seat_stiffness_nmm_per_rad * max(0.0, turned - screw.seat_after_rad)
+        seated = ((abs(torque_nmm) - k_nmm_per_rad * to_seat - r0 - already)
+                  / (k_nmm_per_rad + screw.seat_stiffness_nmm_per_rad))
+        return sign * (to_seat + max(0.0, seated))
 
     def q_deg(self) -> list[float]:
         """True joint angles in [0, 360), rounded to µdeg so a tooth reads as a clean number."""

@@ -1,0 +1,115 @@
+"""External loads on a chain, the lever model per locked joint, and the screw on the last unit.
+
+Overload (paper §V, lever model). For every engaged joint proximal to the load, the load's
+opening moment about the worst fulcrum of its ring, ``F·opening``, is compared with the tendons'
+``2 r T``. Beyond it the joint tips open by ``theta = (F·opening − 2 r T) / k_rot`` against the
+tendon stretch and the shaft/skin (``k_rot`` from the loosening model), and the tendon stretches:
+the actuator measures ``T + k_t r theta`` per open joint of its group. Once the ring has lifted
+by a tooth height (``2 r theta ≥ tooth_height_mm``) the teeth no longer hold the joint about its
+axis: a moment about the axis beyond the joint's friction turns it (slip). When the load drops,
+the teeth reseat on the nearest tooth — one or more teeth away if it slipped meanwhile.
+
+Screw. A screw attached to a joint resists its rotation with ``run_torque_nmm`` until it has
+turned ``seat_after_rad``, then the torque rises with ``seat_stiffness_nmm_per_rad`` as it seats.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plc_ctrl.model.kinematics import chain_frames
+from plc_ctrl.model.stiffness import loosening_rotational_stiffness_nmm_per_rad, opening_lever_mm
+
+SLIP_RATE_RAD_S = 3.0  # how fast a lifted joint spins under a moment about its axis (damped)
+
+
+@dataclass(frozen=True)
+class ExternalLoad:
+    """A force (world frame, N) on a chain at the exit of unit ``unit`` (0 = the tool tip),
+    scaled by a piecewise-linear time profile ``[(t_s, scale), …]`` (0 outside it)."""
+
+    chain: str
+    force_n: tuple[float, float, float]
+    profile: tuple[tuple[float, float], ...] = ((0.0, 1.0), (math.inf, 1.0))
+    unit: int = 0
+    offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # from that point, in its frame
+
+    def scale(self, now_s: float) -> float:
+        ts = [p[0] for p in self.profile]
+        if now_s < ts[0] or now_s > ts[-1]:
+            return 0.0
+        if math.isinf(ts[-1]):
+            finite = [(t, s) for t, s in self.profile if math.isfinite(t)]
+            if now_s >= finite[-1][0]:
+                return float(finite[-1][1])
+            ts = [t for t, _ in finite]
+            return float(np.interp(now_s, ts, [s for _, s in finite]))
+        return float(np.interp(now_s, ts, [p[1] for p in self.profile]))
+
+
+@dataclass(frozen=True)
+class Screw:
+    chain: str
+    joint: int  # 1-based
+    run_torque_nmm: float = 5.0
+    seat_after_rad: float = 2 * math.pi
+    seat_stiffness_nmm_per_rad: float = 100.0
+
+
+@dataclass
+class LoadState:
+    """What the loads do to one chain this step."""
+
+    opening_rad: np.ndarray  # per joint, ≥ 0
+    tension_rise_n: np.ndarray  # per joint
+    axial_moment_nmm: np.ndarray  # per joint, about its axis
+    lifted: np.ndarray  # bool per joint: the teeth are clear
+    slips: list[tuple[float, int, int]] = field(default_factory=list)  # (t, joint, teeth)
+
+
+def load_point_and_force(geometry, q_rad: np.ndarray, loads: list[ExternalLoad], now_s: float):
+    """Frames of the chain, and per load its world point, force and the last joint it loads."""
+    R, p = chain_frames(q_rad, geometry.length_mm, geometry.beta_rad)
+    n = geometry.n
+    out = []
+    for ld in loads:
+        s = ld.scale(now_s)
+        if s == 0.0:
+            continue
+        k = n if ld.unit == 0 else ld.unit
+        offset = np.asarray(ld.offset_mm, float) + (geometry.tool_mm if ld.unit == 0 else 0.0)
+        point = p[k] + R[k] @ offset
+        out.append((point, s * np.asarray(ld.force_n, float), k))
+    return R, p, out
+
+
+def joint_loads(geometry, q_rad: np.ndarray, engaged: np.ndarray, tension_n: np.ndarray,
+                loads: list[ExternalLoad], now_s: float) -> LoadState:
+    """The lever model for every joint under the active loads (vectorised over joints)."""
+    n = geometry.n
+    opening = np.zeros(n)
+    rise = np.zeros(n)
+    axial = np.zeros(n)
+    R, p, active = load_point_and_force(geometry, q_rad, loads, now_s)
+    if not active:
+        return LoadState(opening, rise, axial, np.zeros(n, bool))
+    r = geometry.fulcrum_mm
+    moment_open = np.zeros(n)
+    for point, force, k in active:  # a few loads; the joints are vectorised
+        mag = float(np.linalg.norm(force))
+        if mag == 0.0:
+            continue
+        Rj, oj = R[:n], p[:n]  # joint j (0-based) sits in frame j: exit of unit j-1
+        lever = np.einsum("nji,nj->ni", Rj, point - oj)
+        u_loc = np.einsum("nji,j->ni", Rj, force / mag)
+        loaded = np.arange(n) < k  # joints distal to the load point carry none of it
+        moment_open += np.where(loaded, mag * np.clip(opening_lever_mm(lever, u_loc, r), 0.0, None), 0.0)
+        axial += np.where(loaded, np.cross(lever, u_loc * mag)[:, 2], 0.0)
+    k_rot = loosening_rotational_stiffness_nmm_per_rad(geometry, tension_n)
+    excess = moment_open - 2.0 * r * tension_n
+    opening = np.where(engaged & (excess > 0), excess / k_rot, 0.0)
+    rise = np.where(tension_n > 0, geometry.tendon_stiffness_n_per_mm * r * opening, 0.0)
+    return LoadState(opening, rise, axial, np.zeros(n, bool))
