@@ -185,7 +185,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        cfg = load_config(args.config)
+        cfg = load_config(args.config, check_budget=False)  # show the breakdown even when over
         load = bus_load(cfg)
     except ConfigError as e:
         print(f"plc busload: {e}", file=sys.stderr)

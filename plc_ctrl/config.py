@@ -543,5 +543,12 @@ def _check_node_ids(r: _Reader, chains: list[ChainConfig]) -> None:
         claim(c.shaft.node_id, f"chains[{ci}].shaft.node_id")
 
 
-def load_config(path: str | Path) -> RobotConfig:
-    return parse_config(load_yaml(path), str(path))
+def load_config(path: str | Path, check_budget: bool = True) -> RobotConfig:
+    """Read, validate and (unless told not to) check the bus budget: a config whose frames would
+    take more than half the bitrate at its control rate is refused (plc busload explains why)."""
+    cfg = parse_config(load_yaml(path), str(path))
+    if check_budget:
+        from plc_ctrl.busload import check_bus_budget
+
+        check_bus_budget(cfg)
+    return cfg

@@ -170,3 +170,24 @@ def test_chain_lookup_errors():
         grip.chain(None)
     with pytest.raises(ConfigError, match=r"no chain named 'middle' \(chains: left, right\)"):
         grip.chain("middle")
+
+
+def test_loader_refuses_a_config_over_the_bus_budget(tmp_path):
+    d = yaml.safe_load(config_path("gripper.yaml").read_text())
+    d["control_rate_hz"] = 500
+    d["bus"]["status_rate_hz"] = 500
+    p = tmp_path / "hot_gripper.yaml"
+    p.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert str(e.value).startswith(f"{p}: bus: over budget: ")
+    assert "(limit 50 %)" in str(e.value)
+    load_config(p, check_budget=False)  # plc busload still reads it, to show why
+
+
+@pytest.mark.parametrize("name", SHIPPED_CONFIGS)
+def test_shipped_configs_run_at_250_hz_or_more(name):
+    cfg = load_config(config_path(name))
+    assert cfg.control_rate_hz >= 250
+    if cfg.name == "pipe_robot":
+        assert cfg.control_rate_hz >= 500

@@ -12,6 +12,10 @@ from typing import Any
 
 from firmware_protocol import (
     PROTOCOL_VERSION,
+    ParamId,
+    ParamOp,
+    ParamStatus,
+    dbc_hash_u32,
     Command,
     Fault,
     Frame,
@@ -30,6 +34,9 @@ from .states import JointModel, RobotModel, make_joint_machine, make_robot_machi
 from .trajectory import AxisLimits, Move
 
 _EPS = 1e-9
+IDENTIFY_RETRY_S = 0.25
+PARAM_TIMEOUT_S = 0.1
+PARAM_TRIES = 3
 OVERLOAD_MARGIN_N = 3.0  # a locked tendon this far above its locked tension is being stretched
 OVERLOAD_MARGIN_FRACTION = 0.1
 
@@ -86,6 +93,13 @@ class NodeMonitor:
     high_tension_samples: int = 0  # consecutive status samples above the maximum
     overload_samples: int = 0  # consecutive status samples well above the locked tension
     overloaded: bool = False
+    identify: dict[str, int] | None = None  # the node's Identify: protocol, kind, DBC hash
+    identify_asked_s: float = -math.inf
+    # parameter writes before enabling: (param, value) still to go, the one in flight
+    params_todo: list[tuple[ParamId, float]] = field(default_factory=list)
+    param_seq: int = 0
+    param_sent_s: float = -math.inf
+    param_tries: int = 0
 
     def on_status(self, now_s: float, signals: dict[str, Any]) -> None:
         c = int(signals["counter"])
@@ -150,6 +164,7 @@ class Controller:
         self._mode = Mode.POSITION
         self._counter = 0
         self._last_shaft_sent: dict[str, float] = {}
+        self._dbc_hash = dbc_hash_u32()
         self._enabling_since_s = 0.0
 
         self.goals: list[Goal] = []
@@ -258,6 +273,14 @@ class Controller:
                 self._event("node_state", node=mon.node_id, name=mon.name, state=new_state.name,
                             faults=_fault_names(mon.faults))
             mon.state = new_state
+        elif msg.name == "Identify":
+            s = msg.signals
+            mon.identify = {k: int(s[k]) for k in ("protocol_major", "protocol_minor", "node_kind", "dbc_hash")}
+            self._event("node_identify", node=mon.node_id, name=mon.name,
+                        protocol=f"{mon.identify['protocol_major']}.{mon.identify['protocol_minor']}",
+                        kind=mon.identify["node_kind"], dbc_hash=f"{mon.identify['dbc_hash']:08x}")
+        elif msg.name == "ParamResponse":
+            self._on_param_response(mon, msg.signals, now_s)
         elif msg.name in ("TendonStatus", "ShaftStatus"):
             expected = "TendonStatus" if mon.kind == NodeKind.TENDON else "ShaftStatus"
             if msg.name != expected:
@@ -286,6 +309,15 @@ class Controller:
                     self._fault(f"node {mon.node_id} ({mon.name}) speaks protocol {mon.protocol[0]}.{mon.protocol[1]}, "
                                 f"this host speaks {PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}: refusing it")
                     return
+                if mon.identify is not None:
+                    problem = self._identify_problem(mon)
+                    if problem:
+                        self._fault(f"node {mon.node_id} ({mon.name}): {problem}: refusing it")
+                        return
+                elif mon.seen and now_s - mon.identify_asked_s >= IDENTIFY_RETRY_S:
+                    # missed its boot Identify (the host started later): ask for one
+                    mon.identify_asked_s = now_s
+                    self._pending_commands.append(encode("NodeCommand", mon.node_id, command=int(Command.IDENTIFY)))
             if now_s > self.cfg.safety.connect_timeout_s:
                 missing = [f"{m.node_id} ({m.name})" for m in self.nodes.values() if not self._ready_to_enable(m)]
                 if missing:
@@ -301,7 +333,7 @@ class Controller:
                 self._fault(f"node {mon.node_id} ({mon.name}): telemetry stale "
                             f"({now_s - mon.last_status_s:.3f} s > {sfty.telemetry_timeout_s:g} s)")
                 return
-            if st != "ENABLING" and mon.state != NodeState.OPERATIONAL:
+            if st not in ("CONFIGURING", "ENABLING") and mon.state != NodeState.OPERATIONAL:
                 self._fault(f"node {mon.node_id} ({mon.name}) is {mon.state.name}"
                             + (f" with faults {_fault_names(mon.faults)}" if mon.faults else ""))
                 return
@@ -340,7 +372,73 @@ class Controller:
 
     def _ready_to_enable(self, mon: NodeMonitor) -> bool:
         return (mon.seen and mon.state == NodeState.PRE_OPERATIONAL and mon.protocol is not None
-                and mon.protocol[0] == PROTOCOL_VERSION[0] and bool(mon.status))
+                and mon.protocol[0] == PROTOCOL_VERSION[0] and bool(mon.status)
+                and mon.identify is not None and not self._identify_problem(mon))
+
+    def _identify_problem(self, mon: NodeMonitor) -> str:
+        ident = mon.identify
+        assert ident is not None
+        if ident["protocol_major"] != PROTOCOL_VERSION[0]:
+            return (f"speaks protocol {ident['protocol_major']}.{ident['protocol_minor']}, this host speaks "
+                    f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}")
+        if ident["node_kind"] != int(mon.kind):
+            try:
+                kind = NodeKind(ident["node_kind"]).name
+            except ValueError:
+                kind = f"kind {ident['node_kind']}"
+            return f"is a {kind} node, the config expects a {mon.kind.name} node"
+        if ident["dbc_hash"] != self._dbc_hash:
+            return (f"was built from another plc.dbc (hash {ident['dbc_hash']:08x}, host {self._dbc_hash:08x}): "
+                    f"regenerate its C with tools/gen_c.py")
+        return ""
+
+    # -- parameters: write the limits into every node, read them back -------------------------
+    def _start_configure(self, now_s: float) -> None:
+        for node_id, limits in safety.node_limits(self.cfg).items():
+            mon = self.nodes[node_id]
+            mon.params_todo = list(limits)
+            mon.param_tries = 0
+            self._send_param(mon, now_s)
+
+    def _send_param(self, mon: NodeMonitor, now_s: float) -> None:
+        pid, value = mon.params_todo[0]
+        mon.param_seq = (mon.param_seq + 1) & 0xFF
+        mon.param_sent_s = now_s
+        mon.param_tries += 1
+        self._pending_commands.append(encode("ParamRequest", mon.node_id, param_id=int(pid), op=int(ParamOp.WRITE),
+                                             seq=mon.param_seq, value=value))
+
+    def _on_param_response(self, mon: NodeMonitor, s: dict[str, Any], now_s: float) -> None:
+        if self.state != "CONFIGURING" or not mon.params_todo or int(s["seq"]) != mon.param_seq:
+            return  # late or stray: the request it answers was already settled
+        pid, wanted = mon.params_todo[0]
+        status, got = int(s["status"]), float(s["value"])
+        if int(s["param_id"]) != int(pid) or status != ParamStatus.OK or abs(got - wanted) > 1.5e-3:
+            try:
+                status_name = ParamStatus(status).name
+            except ValueError:
+                status_name = str(status)
+            self._fault(f"node {mon.node_id} ({mon.name}): parameter {pid.name}: wrote {wanted:g}, node answered "
+                        f"{status_name} with {got:g} in effect")
+            return
+        mon.params_todo.pop(0)
+        mon.param_tries = 0
+        if mon.params_todo:
+            self._send_param(mon, now_s)
+
+    def _configure_done(self, now_s: float) -> bool:
+        pending = False
+        for mon in self.nodes.values():
+            if not mon.params_todo:
+                continue
+            pending = True
+            if now_s - mon.param_sent_s > PARAM_TIMEOUT_S:
+                if mon.param_tries >= PARAM_TRIES:
+                    self._fault(f"node {mon.node_id} ({mon.name}): no answer to parameter "
+                                f"{mon.params_todo[0][0].name} after {PARAM_TRIES} tries")
+                    return False
+                self._send_param(mon, now_s)
+        return not pending
 
     def _fault(self, reason: str) -> None:
         if self.state == "FAULT":
@@ -373,6 +471,14 @@ class Controller:
             elif all(self._ready_to_enable(m) for m in self.nodes.values()):
                 self.robot.connected()  # type: ignore[attr-defined]
                 self._event("connected", nodes=sorted(self.nodes))
+                self._start_configure(now_s)
+        elif st == "CONFIGURING":
+            if self._stop_requested:
+                self.robot.stop()  # type: ignore[attr-defined]
+            elif self._configure_done(now_s) and self.state == "CONFIGURING":
+                self.robot.configured()  # type: ignore[attr-defined]
+                self._event("configured", limits={str(k): {p.name: v for p, v in vs}
+                                                  for k, vs in safety.node_limits(self.cfg).items()})
                 self._enable_all(now_s)
         elif st == "ENABLING":
             if now_s - self._enabling_since_s > self.cfg.safety.connect_timeout_s:
@@ -650,7 +756,7 @@ class Controller:
         return Move(start, target_mm, limits, now_s, upper=safety.max_tendon_position_mm(g))
 
     def _setpoint_frames(self) -> list[Frame]:
-        if self.state in ("CONNECTING", "STOPPED") or (self.state == "ENABLING" and not self.tendon_cmd_mm):
+        if self.state in ("CONNECTING", "CONFIGURING", "STOPPED") or (self.state == "ENABLING" and not self.tendon_cmd_mm):
             return []
         out = []
         counter = self._counter

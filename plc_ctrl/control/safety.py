@@ -4,7 +4,26 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from plc_ctrl.config import ChainConfig, TendonGroupConfig
+from firmware_protocol import ParamId
+from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
+
+# A node's own speed limit sits above the trajectories' so tracking never trips it.
+NODE_SPEED_MARGIN = 1.5
+
+
+def node_limits(cfg: RobotConfig) -> dict[int, list[tuple[ParamId, float]]]:
+    """The limits the host writes into every node before enabling it (and reads back)."""
+    out: dict[int, list[tuple[ParamId, float]]] = {}
+    for c in cfg.chains:
+        for g in c.groups:
+            out[g.node_id] = [(ParamId.MAX_TENSION, g.max_tension_n),
+                              (ParamId.MAX_SPEED, NODE_SPEED_MARGIN * g.max_speed_mm_s),
+                              (ParamId.WATCHDOG_TIMEOUT, cfg.bus.node_watchdog_s)]
+        s = c.shaft
+        out[s.node_id] = [(ParamId.MAX_SPEED, NODE_SPEED_MARGIN * s.max_speed_rad_s),
+                          (ParamId.TORQUE_LIMIT, s.torque_limit_nmm),
+                          (ParamId.WATCHDOG_TIMEOUT, cfg.bus.node_watchdog_s)]
+    return {k: [(pid, round(v, 3)) for pid, v in vs] for k, vs in out.items()}
 
 
 def max_tendon_position_mm(g: TendonGroupConfig) -> float:

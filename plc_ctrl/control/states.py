@@ -4,7 +4,8 @@ Joint level: one Machine drives every joint model (~7 µs a trigger), each joint
 LOCKED → LOOSENING → FREE → ROTATING → LOCKING → LOCKED. A tendon group moves all its joints
 together, so the controller triggers every joint of the group at once.
 
-Robot level: CONNECTING → ENABLING → PREPARING → IDLE ⇄ EXECUTING, STOPPING → STOPPED; any state
+Robot level: CONNECTING → CONFIGURING (limits written to the nodes and read back) → ENABLING →
+PREPARING → IDLE ⇄ EXECUTING, STOPPING → STOPPED; any state
 → FAULT (latched), FAULT → ENABLING only by an explicit clear.
 """
 
@@ -23,14 +24,16 @@ JOINT_TRANSITIONS = [
     {"trigger": "found_free", "source": "LOCKED", "dest": "FREE"},
 ]
 
-ROBOT_STATES = ["CONNECTING", "ENABLING", "PREPARING", "IDLE", "EXECUTING", "STOPPING", "STOPPED", "FAULT"]
+ROBOT_STATES = ["CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE", "EXECUTING", "STOPPING", "STOPPED", "FAULT"]
 ROBOT_TRANSITIONS = [
-    {"trigger": "connected", "source": "CONNECTING", "dest": "ENABLING"},
+    {"trigger": "connected", "source": "CONNECTING", "dest": "CONFIGURING"},
+    {"trigger": "configured", "source": "CONFIGURING", "dest": "ENABLING"},
     {"trigger": "enabled", "source": "ENABLING", "dest": "PREPARING"},
     {"trigger": "prepared", "source": "PREPARING", "dest": "IDLE"},
     {"trigger": "start", "source": "IDLE", "dest": "EXECUTING"},
     {"trigger": "finish", "source": "EXECUTING", "dest": "IDLE"},
-    {"trigger": "stop", "source": ["IDLE", "EXECUTING", "PREPARING", "CONNECTING", "ENABLING"], "dest": "STOPPING"},
+    {"trigger": "stop", "source": ["IDLE", "EXECUTING", "PREPARING", "CONNECTING", "CONFIGURING", "ENABLING"],
+     "dest": "STOPPING"},
     {"trigger": "stopped", "source": "STOPPING", "dest": "STOPPED"},
     {"trigger": "fault", "source": "*", "dest": "FAULT"},
     {"trigger": "clear", "source": "FAULT", "dest": "ENABLING"},

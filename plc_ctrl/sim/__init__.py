@@ -10,6 +10,7 @@ import numpy as np
 
 from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, Frame, ProtocolError, decode
 from plc_ctrl.config import RobotConfig
+from plc_ctrl.control.safety import NODE_SPEED_MARGIN
 
 from .faults import PlantFault, check_against
 from .nodes import ShaftNode, SimNode, TendonNode
@@ -35,10 +36,11 @@ class SimRobot:
             tendons = {}
             for g in c.groups:
                 node = TendonNode(g.node_id, position_mm=g.locked_position_mm,
-                                  max_speed_mm_s=1.5 * g.max_speed_mm_s, max_tension_n=g.max_tension_n, **common)
+                                  max_speed_mm_s=NODE_SPEED_MARGIN * g.max_speed_mm_s, max_tension_n=g.max_tension_n,
+                                  **common)
                 tendons[g.name] = node
                 self.nodes[g.node_id] = node
-            shaft = ShaftNode(c.shaft.node_id, max_speed_rad_s=1.5 * c.shaft.max_speed_rad_s,
+            shaft = ShaftNode(c.shaft.node_id, max_speed_rad_s=NODE_SPEED_MARGIN * c.shaft.max_speed_rad_s,
                               torque_limit_nmm=c.shaft.torque_limit_nmm, stall_time_s=c.shaft.stall_time_s, **common)
             self.nodes[c.shaft.node_id] = shaft
             q0 = None if q_rad is None else q_rad.get(c.name)

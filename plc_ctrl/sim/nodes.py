@@ -12,6 +12,11 @@ import abc
 
 from firmware_protocol import (
     PROTOCOL_VERSION,
+    IdentifyReason,
+    ParamId,
+    ParamOp,
+    ParamStatus,
+    dbc_hash_u32,
     SHAFT_FLAG_STALLED,
     Command,
     Decoded,
@@ -58,6 +63,8 @@ class SimNode(abc.ABC):
         self._hb_counter = 0
         self._status_counter = 0
         self._last_setpoint_s: float | None = None
+        self.dbc_hash = dbc_hash_u32()
+        self._outbox: list[Frame] = []  # event-driven answers (identify, parameters), sent next tick
         self.silenced = False  # fault injection: the node sends nothing
         self.sensor_offset: dict[str, float] = {}  # fault injection: added to reported signals
         self.setpoints_seen = 0
@@ -68,8 +75,51 @@ class SimNode(abc.ABC):
             self.latch(Fault.ESTOP)
         elif msg.name == "NodeCommand":
             self._on_command(int(msg.signals["command"]), now_s)
+        elif msg.name == "ParamRequest":
+            self._on_param(msg.signals)
         else:
             self._on_message(msg, now_s)
+
+    # -- parameters: the limits the node enforces itself ---------------------------------
+    HARD_LIMITS: dict[ParamId, float] = {}  # per kind: the largest value a write may set
+
+    def params(self) -> dict[ParamId, float]:  # overridden
+        return {ParamId.WATCHDOG_TIMEOUT: self.watchdog_s}
+
+    def set_param(self, pid: ParamId, value: float) -> None:  # overridden
+        if pid == ParamId.WATCHDOG_TIMEOUT:
+            self.watchdog_s = value
+
+    def _on_param(self, sig: dict) -> None:
+        pid_raw, op, seq = int(sig["param_id"]), int(sig["op"]), int(sig["seq"])
+        current = self.params()
+        try:
+            pid = ParamId(pid_raw)
+        except ValueError:
+            pid = None
+        if pid is None or pid not in current:
+            status, value = ParamStatus.UNKNOWN_PARAM, 0.0
+        elif op == ParamOp.READ:
+            status, value = ParamStatus.OK, current[pid]
+        elif op != ParamOp.WRITE:
+            status, value = ParamStatus.BAD_OP, current[pid]
+        elif self.state != NodeState.PRE_OPERATIONAL:
+            status, value = ParamStatus.DENIED, current[pid]
+        else:
+            v = float(sig["value"])
+            if not 0.0 < v <= self.HARD_LIMITS[pid]:
+                status = ParamStatus.OUT_OF_RANGE
+            else:
+                self.set_param(pid, v)
+                status = ParamStatus.OK
+            value = self.params()[pid]
+        self._outbox.append(encode("ParamResponse", self.node_id, param_id=pid_raw, status=int(status), seq=seq,
+                                   value=round(value, 3)))
+
+    def _identify_frame(self, reason: IdentifyReason) -> Frame:
+        return encode("Identify", self.node_id, protocol_major=self.protocol_version[0],
+                      protocol_minor=self.protocol_version[1], node_kind=int(self.kind), dbc_hash=self.dbc_hash,
+                      reason=int(reason))
 
     def _on_command(self, command: int, now_s: float) -> None:
         if command == Command.ENABLE and self.state == NodeState.PRE_OPERATIONAL:
@@ -83,6 +133,8 @@ class SimNode(abc.ABC):
             self.faults = Fault.NONE
             self.hold()
             self.state = NodeState.PRE_OPERATIONAL
+        elif command == Command.IDENTIFY:
+            self._outbox.append(self._identify_frame(IdentifyReason.REQUEST))
 
     def _on_message(self, msg: Decoded, now_s: float) -> None:  # overridden
         pass
@@ -114,14 +166,14 @@ class SimNode(abc.ABC):
     # -- node → host ---------------------------------------------------------------------
     def tick(self, now_s: float) -> list[Frame]:
         if self.state == NodeState.BOOT:
-            out = [self._heartbeat_frame()]
+            out = [self._identify_frame(IdentifyReason.BOOT), self._heartbeat_frame()]
             self.state = NodeState.PRE_OPERATIONAL
             self._heartbeat.due(now_s)
             return [] if self.silenced else out
         if (self.state == NodeState.OPERATIONAL and self._last_setpoint_s is not None
                 and now_s - self._last_setpoint_s > self.watchdog_s + _EPS_S):
             self.latch(Fault.WATCHDOG)
-        out = []
+        out, self._outbox = self._outbox, []
         if self._status.due(now_s):
             out.append(self._status_frame())
             self._status_counter = (self._status_counter + 1) & 0xFF
@@ -145,6 +197,19 @@ class TendonNode(SimNode):
     """Position-controlled linear actuator; the plant sets ``tension_n`` from the tendon."""
 
     kind = NodeKind.TENDON
+    HARD_LIMITS = {ParamId.MAX_TENSION: 300.0, ParamId.MAX_SPEED: 100.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
+
+    def params(self) -> dict[ParamId, float]:
+        return {ParamId.MAX_TENSION: self.max_tension_n, ParamId.MAX_SPEED: self.max_speed_mm_s,
+                ParamId.WATCHDOG_TIMEOUT: self.watchdog_s}
+
+    def set_param(self, pid: ParamId, value: float) -> None:
+        if pid == ParamId.MAX_TENSION:
+            self.max_tension_n = value
+        elif pid == ParamId.MAX_SPEED:
+            self.max_speed_mm_s = value
+        else:
+            super().set_param(pid, value)
 
     def __init__(self, node_id: int, *, position_mm: float, max_speed_mm_s: float, max_tension_n: float,
                  travel_mm: tuple[float, float] = (-5.0, 50.0), **kw):
@@ -199,6 +264,19 @@ class ShaftNode(SimNode):
     """Rotary motor at the chain's base; the plant decides whether the shaft can turn."""
 
     kind = NodeKind.SHAFT
+    HARD_LIMITS = {ParamId.MAX_SPEED: 20.0, ParamId.TORQUE_LIMIT: 3000.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
+
+    def params(self) -> dict[ParamId, float]:
+        return {ParamId.MAX_SPEED: self.max_speed_rad_s, ParamId.TORQUE_LIMIT: self.torque_limit_nmm,
+                ParamId.WATCHDOG_TIMEOUT: self.watchdog_s}
+
+    def set_param(self, pid: ParamId, value: float) -> None:
+        if pid == ParamId.MAX_SPEED:
+            self.max_speed_rad_s = value
+        elif pid == ParamId.TORQUE_LIMIT:
+            self.torque_limit_nmm = value
+        else:
+            super().set_param(pid, value)
 
     def __init__(self, node_id: int, *, max_speed_rad_s: float, torque_limit_nmm: float, stall_time_s: float = 0.2,
                  **kw):
