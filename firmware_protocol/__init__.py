@@ -60,7 +60,6 @@ class Fault(enum.IntFlag):
     INTERNAL = 1 << 5
 
 
-SHAFT_FLAG_STALLED = 1 << 0
 
 
 class ParamId(enum.IntEnum):

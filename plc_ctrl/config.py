@@ -394,10 +394,11 @@ def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
 def _read_shaft(r: _Reader) -> ShaftConfig:
     s = ShaftConfig(
         node_id=r.integer("node_id", lo=1, hi=127),
-        max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=0, lo_open=True, hi=3600)),
+        # the node's own limit is 1.5× this, and ShaftStatus carries up to 20 rad/s
+        max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=0, lo_open=True, hi=720)),
         max_accel_rad_s2=math.radians(r.number("max_accel_deg_s2", lo=0, lo_open=True)),
         max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=0, lo_open=True)),
-        torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True, hi=3000),
+        torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True, hi=2000),  # ShaftStatus: ±2047
         position_tolerance_rad=math.radians(r.number("position_tolerance_deg", 0.5, lo=0, lo_open=True, hi=10)),
         torsional_stiffness_nmm_per_rad=r.number("torsional_stiffness_nmm_per_rad", 2000.0, lo=0, lo_open=True),
         friction_nmm=r.number("friction_nmm", 20.0, lo=0),

@@ -99,7 +99,7 @@ def _ids_header(db: cantools.database.can.Database) -> str:
     for f in fp.Fault:
         if f.value:
             lines.append(f"#define PLC_FAULT_{f.name} (1u << {f.value.bit_length() - 1})")
-    lines += ["", "/* ShaftStatus flags. */", f"#define PLC_SHAFT_FLAG_STALLED (1u << {fp.SHAFT_FLAG_STALLED.bit_length() - 1})"]
+
     lines += ["", "/* ParamRequest/ParamResponse param_id, and the unit of value per node kind. */"]
     for p in fp.ParamId:
         units = ", ".join(f"{k.name.lower()}: {u}" for (k, q), u in fp.PARAM_UNITS.items() if q is p)

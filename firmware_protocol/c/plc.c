@@ -647,6 +647,7 @@ int plc_shaft_status_pack(
     size_t size)
 {
     uint16_t torque_nmm;
+    uint16_t velocity_rad_s;
     uint32_t angle_rad;
 
     if (size < 8u) {
@@ -660,10 +661,12 @@ int plc_shaft_status_pack(
     dst_p[1] |= pack_right_shift_u32(angle_rad, 8u, 0xffu);
     dst_p[2] |= pack_right_shift_u32(angle_rad, 16u, 0xffu);
     dst_p[3] |= pack_right_shift_u32(angle_rad, 24u, 0xffu);
+    velocity_rad_s = (uint16_t)src_p->velocity_rad_s;
+    dst_p[4] |= pack_left_shift_u16(velocity_rad_s, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(velocity_rad_s, 8u, 0x0fu);
     torque_nmm = (uint16_t)src_p->torque_nmm;
-    dst_p[4] |= pack_left_shift_u16(torque_nmm, 0u, 0xffu);
-    dst_p[5] |= pack_right_shift_u16(torque_nmm, 8u, 0xffu);
-    dst_p[6] |= pack_left_shift_u8(src_p->flags, 0u, 0xffu);
+    dst_p[5] |= pack_left_shift_u16(torque_nmm, 4u, 0xf0u);
+    dst_p[6] |= pack_right_shift_u16(torque_nmm, 4u, 0xffu);
     dst_p[7] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
 
     return (8);
@@ -675,6 +678,7 @@ int plc_shaft_status_unpack(
     size_t size)
 {
     uint16_t torque_nmm;
+    uint16_t velocity_rad_s;
     uint32_t angle_rad;
 
     if (size < 8u) {
@@ -686,10 +690,22 @@ int plc_shaft_status_unpack(
     angle_rad |= unpack_left_shift_u32(src_p[2], 16u, 0xffu);
     angle_rad |= unpack_left_shift_u32(src_p[3], 24u, 0xffu);
     dst_p->angle_rad = (int32_t)angle_rad;
-    torque_nmm = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
-    torque_nmm |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    velocity_rad_s = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    velocity_rad_s |= unpack_left_shift_u16(src_p[5], 8u, 0x0fu);
+
+    if ((velocity_rad_s & (1u << 11)) != 0u) {
+        velocity_rad_s |= 0xf000u;
+    }
+
+    dst_p->velocity_rad_s = (int16_t)velocity_rad_s;
+    torque_nmm = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    torque_nmm |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+
+    if ((torque_nmm & (1u << 11)) != 0u) {
+        torque_nmm |= 0xf000u;
+    }
+
     dst_p->torque_nmm = (int16_t)torque_nmm;
-    dst_p->flags = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
     dst_p->counter = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
 
     return (0);
@@ -726,48 +742,44 @@ bool plc_shaft_status_angle_rad_is_in_phys_range(double value)
     return ((value >= -21474.83648) && (value <= 21474.83647));
 }
 
+int16_t plc_shaft_status_velocity_rad_s_encode(double value)
+{
+    return (int16_t)(round(value / 0.01));
+}
+
+double plc_shaft_status_velocity_rad_s_decode(int16_t value)
+{
+    return ((double)value * 0.01);
+}
+
+bool plc_shaft_status_velocity_rad_s_is_in_range(int16_t value)
+{
+    return ((value >= -2048) && (value <= 2047));
+}
+
+bool plc_shaft_status_velocity_rad_s_is_in_phys_range(double value)
+{
+    return ((value >= -20.48) && (value <= 20.47));
+}
+
 int16_t plc_shaft_status_torque_nmm_encode(double value)
 {
-    return (int16_t)(round(value / 0.1));
+    return (int16_t)(round(value));
 }
 
 double plc_shaft_status_torque_nmm_decode(int16_t value)
 {
-    return ((double)value * 0.1);
+    return ((double)value);
 }
 
 bool plc_shaft_status_torque_nmm_is_in_range(int16_t value)
 {
-    (void)value;
-
-    return (true);
+    return ((value >= -2048) && (value <= 2047));
 }
 
 bool plc_shaft_status_torque_nmm_is_in_phys_range(double value)
 {
-    return ((value >= -3276.8) && (value <= 3276.7));
-}
-
-uint8_t plc_shaft_status_flags_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double plc_shaft_status_flags_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool plc_shaft_status_flags_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool plc_shaft_status_flags_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= -2048.0) && (value <= 2047.0));
 }
 
 uint8_t plc_shaft_status_counter_encode(double value)

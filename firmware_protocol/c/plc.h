@@ -154,8 +154,8 @@ extern "C" {
 #define PLC_TENDON_STATUS_TENSION_N_NAME "tension_n"
 #define PLC_TENDON_STATUS_COUNTER_NAME "counter"
 #define PLC_SHAFT_STATUS_ANGLE_RAD_NAME "angle_rad"
+#define PLC_SHAFT_STATUS_VELOCITY_RAD_S_NAME "velocity_rad_s"
 #define PLC_SHAFT_STATUS_TORQUE_NMM_NAME "torque_nmm"
-#define PLC_SHAFT_STATUS_FLAGS_NAME "flags"
 #define PLC_SHAFT_STATUS_COUNTER_NAME "counter"
 #define PLC_PARAM_REQUEST_PARAM_ID_NAME "param_id"
 #define PLC_PARAM_REQUEST_OP_NAME "op"
@@ -311,7 +311,7 @@ struct plc_tendon_status_t {
 /**
  * Signals in message ShaftStatus.
  *
- * Priority 6 of 10. Shaft node to host (base 0x280 + node id), at bus.status_rate_hz: motor angle, torque, flags (bit 0 STALLED), rolling counter.
+ * Priority 6 of 10. Shaft node to host (base 0x280 + node id), at bus.status_rate_hz: motor angle, velocity, torque (a stall shows as the torque at its limit, and as fault bit STALL once latched), rolling counter.
  *
  * All signal values are as on the CAN bus.
  */
@@ -324,18 +324,18 @@ struct plc_shaft_status_t {
     int32_t angle_rad;
 
     /**
-     * Range: -32768..32767 (-3276.8..3276.7 N.mm)
-     * Scale: 0.1
+     * Range: -2048..2047 (-20.48..20.47 rad/s)
+     * Scale: 0.01
      * Offset: 0
      */
-    int16_t torque_nmm;
+    int16_t velocity_rad_s;
 
     /**
-     * Range: 0..255 (0..255 -)
+     * Range: -2048..2047 (-2048..2047 N.mm)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t flags;
+    int16_t torque_nmm;
 
     /**
      * Range: 0..255 (0..255 -)
@@ -1279,6 +1279,46 @@ bool plc_shaft_status_angle_rad_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
+int16_t plc_shaft_status_velocity_rad_s_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double plc_shaft_status_velocity_rad_s_decode(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_shaft_status_velocity_rad_s_is_in_range(int16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_shaft_status_velocity_rad_s_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
 int16_t plc_shaft_status_torque_nmm_encode(double value);
 
 /**
@@ -1311,46 +1351,6 @@ bool plc_shaft_status_torque_nmm_is_in_range(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool plc_shaft_status_torque_nmm_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t plc_shaft_status_flags_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double plc_shaft_status_flags_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool plc_shaft_status_flags_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool plc_shaft_status_flags_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.

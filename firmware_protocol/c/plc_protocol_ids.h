@@ -17,7 +17,7 @@
 #define PLC_PROTOCOL_VERSION_MINOR 0u
 
 /* First 8 hex digits of the SHA-256 of plc.dbc (line endings normalised to LF). */
-#define PLC_DBC_HASH 0xA8FE9C59u
+#define PLC_DBC_HASH 0x9F205B4Du
 
 #define PLC_NODE_ID_BITS 7u
 #define PLC_NODE_ID_MASK 0x7Fu
@@ -58,9 +58,6 @@
 #define PLC_FAULT_STALL (1u << 3)
 #define PLC_FAULT_BAD_SETPOINT (1u << 4)
 #define PLC_FAULT_INTERNAL (1u << 5)
-
-/* ShaftStatus flags. */
-#define PLC_SHAFT_FLAG_STALLED (1u << 0)
 
 /* ParamRequest/ParamResponse param_id, and the unit of value per node kind. */
 #define PLC_PARAM_MAX_TENSION 1u  /* tendon: N */

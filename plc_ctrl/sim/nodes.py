@@ -17,7 +17,6 @@ from firmware_protocol import (
     ParamOp,
     ParamStatus,
     dbc_hash_u32,
-    SHAFT_FLAG_STALLED,
     Command,
     Decoded,
     Fault,
@@ -264,7 +263,8 @@ class ShaftNode(SimNode):
     """Rotary motor at the chain's base; the plant decides whether the shaft can turn."""
 
     kind = NodeKind.SHAFT
-    HARD_LIMITS = {ParamId.MAX_SPEED: 20.0, ParamId.TORQUE_LIMIT: 3000.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
+    # what ShaftStatus can carry: velocity ±20.47 rad/s, torque ±2047 N·mm
+    HARD_LIMITS = {ParamId.MAX_SPEED: 20.0, ParamId.TORQUE_LIMIT: 2000.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
 
     def params(self) -> dict[ParamId, float]:
         return {ParamId.MAX_SPEED: self.max_speed_rad_s, ParamId.TORQUE_LIMIT: self.torque_limit_nmm,
@@ -288,6 +288,7 @@ class ShaftNode(SimNode):
         self.max_speed_rad_s = max_speed_rad_s
         self.torque_limit_nmm = torque_limit_nmm
         self.torque_nmm = 0.0
+        self.velocity_rad_s = 0.0
         self.stalled = False
 
     def _on_message(self, msg: Decoded, now_s: float) -> None:
@@ -316,5 +317,6 @@ class ShaftNode(SimNode):
 
     def _status_frame(self) -> Frame:
         return encode("ShaftStatus", self.node_id, angle_rad=round(self.reading("angle_rad", self.angle_rad), 5),
-                      torque_nmm=max(-3276.8, min(3276.7, round(self.reading("torque_nmm", self.torque_nmm), 1))),
-                      flags=SHAFT_FLAG_STALLED if self.stalled else 0, counter=self._status_counter)
+                      velocity_rad_s=max(-20.48, min(20.47, round(self.velocity_rad_s, 2))),
+                      torque_nmm=max(-2048, min(2047, round(self.reading("torque_nmm", self.torque_nmm)))),
+                      counter=self._status_counter)

@@ -154,6 +154,7 @@ class SimChain:
                     self.ambiguous_events.append((now_s, free_joints, driven))
         self.twist_rad = twist_try
         self.shaft.angle_rad += motor_delta
+        self.shaft.velocity_rad_s = motor_delta / dt_s if dt_s > 0 else 0.0
         self.shaft.torque_nmm = k * self.twist_rad
         at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
         self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
