@@ -8,6 +8,7 @@ to a default on a robot.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ class UnitConfig:
     tendon_radius_mm: float
     fulcrum_height_mm: float
     tooth_height_mm: float = 1.0  # the ring must lift this far before the teeth let go
+    capture_window_rad: float = math.radians(16.2)  # a ring this close to a tooth cams onto it
 
     @property
     def tooth_rad(self) -> float:
@@ -318,6 +320,7 @@ _UNIT_DEFAULTS = {
     "tendon_radius_mm": 6.0,
     "fulcrum_height_mm": 20.0,
     "tooth_height_mm": 1.0,
+    "capture_window_deg": None,  # default: 90 % of half a tooth (16.2° for 10 teeth)
 }
 
 
@@ -337,6 +340,13 @@ def _read_unit(r: _Reader, defaults: dict[str, Any]) -> UnitConfig:
         fulcrum_height_mm=r.number("fulcrum_height_mm", _UNIT_DEFAULTS["fulcrum_height_mm"], lo=0, lo_open=True),
         tooth_height_mm=r.number("tooth_height_mm", _UNIT_DEFAULTS["tooth_height_mm"], lo=0, lo_open=True, hi=10),
     )
+    half_tooth_deg = 180.0 / u.teeth
+    if r.data.get("capture_window_deg") is None:
+        r.used.add("capture_window_deg")
+        capture_deg = 0.9 * half_tooth_deg
+    else:
+        capture_deg = r.number("capture_window_deg", lo=0, lo_open=True, hi=half_tooth_deg)
+    u = dataclasses.replace(u, capture_window_rad=math.radians(capture_deg))
     if u.spine_inner_diameter_mm >= u.spine_outer_diameter_mm:
         r.fail(f"must be less than spine_outer_diameter_mm ({_fmt(u.spine_outer_diameter_mm)}), "
                f"got {_fmt(u.spine_inner_diameter_mm)}", "spine_inner_diameter_mm")
@@ -465,6 +475,15 @@ def _read_chain(r: _Reader) -> ChainConfig:
         if abs(k - round(k)) > 1e-9:
             r.fail(f"must be a multiple of {_fmt(tooth_deg)}° (a tooth), got {_fmt(q)}", f"initial_q_deg[{i}]")
     r.finish()
+    s = shaft
+    lag_rad = s.friction_nmm / s.torsional_stiffness_nmm_per_rad
+    tooth_rad = 2.0 * math.pi / units[0].teeth
+    if lag_rad + s.position_tolerance_rad >= 0.25 * tooth_rad:
+        # dead reckoning counts the motor; the joint lags it by the twist friction needs. Past a
+        # quarter tooth a relock could cam onto the neighbouring tooth unnoticed
+        r.fail(f"the free joint lags the motor {math.degrees(lag_rad):.2f}° (friction_nmm / "
+               f"torsional_stiffness_nmm_per_rad) plus position_tolerance_deg {math.degrees(s.position_tolerance_rad):g}°: "
+               f"must stay under a quarter tooth ({math.degrees(tooth_rad) / 4:g}°)", "shaft")
     return ChainConfig(
         name=name,
         units=tuple(units),

@@ -74,9 +74,8 @@ class LoopTiming:
 
 
 async def _sleep_until(deadline: float) -> None:
-    remaining = deadline - time.monotonic()
-    if remaining > SPIN_S:
-        await asyncio.sleep(remaining - SPIN_S)
+    # always yield once, so signal handlers and other tasks run even when every tick is tight
+    await asyncio.sleep(max(0.0, deadline - time.monotonic() - SPIN_S))
     while time.monotonic() < deadline:
         pass
 
@@ -116,11 +115,11 @@ async def run_realtime(session: Session, duration_s: float | None = None) -> Loo
             if session.opts.sim and c.state == "IDLE" and not c.busy and getattr(session, "exit_when_idle", False):
                 c.request_stop()
             k += 1
-            behind = int((done - t0) / period) - k
-            if behind > 0:  # overrun: skip the missed deadlines rather than bunching ticks
+            if done > t0 + k * period:  # overrun: this tick ran past the next deadline
                 timing.overruns += 1
-                timing.skipped_ticks += behind
-                k += behind
+                missed = int((done - t0) / period) - k + 1  # deadlines already gone: skip, never bunch
+                timing.skipped_ticks += missed
+                k += missed
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -209,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         _print_human(result, task)
-    ok = result["state"] == "STOPPED" and result["goals_failed"] == 0
+    ok = result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0
     return EXIT_OK if ok else EXIT_FAULT
 
 

@@ -140,6 +140,7 @@ class Session:
             "fault": c.fault_reason,
             "goals_done": c.goals_done,
             "goals_failed": c.goals_failed,
+            "goals_aborted": c.goals_aborted,
             "q_deg_estimated": est,
             "q_deg_true": self.sim.q_deg() if self.sim else None,
             "tip_mm": {},

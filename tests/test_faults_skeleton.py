@@ -53,10 +53,17 @@ def test_silent_node_latches_fault_and_holds_until_cleared():
     k = run_ticks(session, k, 100)
     assert c.state == "FAULT"
     c.request_clear_faults()
-    first_after_clear = decoded(session.tick(k * cfg.period_s))
-    k += 1
-    tendon1 = [m for m in first_after_clear if m.name == "TendonSetpoint" and m.node_id == 1][0]
-    assert tendon1.signals["mode"] == Mode.POSITION
+    # a clear starts over from the handshake (identify, limits), then enables
+    tendon1 = None
+    for _ in range(200):
+        out = decoded(session.tick(k * cfg.period_s))
+        k += 1
+        sp = [m for m in out if m.name == "TendonSetpoint" and m.node_id == 1]
+        if sp and sp[0].signals["mode"] == Mode.POSITION:
+            tendon1 = sp[0]
+            break
+    assert tendon1 is not None
+    assert c.robot.history[-4:] == ["FAULT", "CONNECTING", "CONFIGURING", "ENABLING"]
     # setpoints restart from the measured state: no jump
     assert tendon1.signals["position_mm"] == pytest.approx(session.sim.nodes[1].position_mm, abs=2e-3)
     k = run_ticks(session, k, 100)

@@ -90,22 +90,40 @@ def test_a_twisting_overload_slips_teeth_and_they_reseat_away():
     assert not np.allclose(chain.q_rad[:3], 0.0)
 
 
-def test_host_warns_of_overload_and_refuses_to_move_another_joint_meanwhile():
-    cfg = load_config(config_path("five_unit_arm.yaml"))
-    session = Session(cfg, SessionOptions())
-    session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0), ((0.5, 0.0), (0.6, 1.0), (9.0, 1.0))))
-    session.submit([MoveJoint("arm", 5, math.radians(36))])
+def _run_logged(session, goals, max_s=10.0):
     log = []
     orig = session._handle_events
     session._handle_events = lambda evs: (log.extend(evs), orig(evs))
-    r = run_lockstep(session, 10.0)
+    session.submit(goals)
+    r = run_lockstep(session, max_s)
     session.close()
-    kinds = [e["event"] for e in log]
-    assert "tendon_overload" in kinds
+    return r, log
+
+
+def test_host_warns_of_overload_while_the_chain_is_locked():
+    from plc_ctrl.control.controller import Wait
+
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    session = Session(cfg, SessionOptions())
+    session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0), ((0.5, 0.0), (0.6, 1.0), (1.5, 1.0), (1.6, 0.0))))
+    r, log = _run_logged(session, [Wait(2.5)])
+    assert r["state"] == "STOPPED" and r["goals_done"] == 1
     over = [e for e in log if e["event"] == "tendon_overload"]
-    assert {e["group"] for e in over} >= {"j1", "j2"}
-    # joint 5's move started before the load; the next one would not — here the task was one move
-    assert r["stats"]["overloads"] >= 2
+    assert {e["group"] for e in over} == {"j1", "j2", "j3"}  # the joints the lever model opens
+    assert all(e["tension_n"] > e["locked_tension_n"] + 3 for e in over)
+    cleared = {e["group"] for e in log if e["event"] == "tendon_overload_cleared"}
+    assert cleared == {"j1", "j2", "j3"}  # the load went, the tendons relaxed
+    assert r["stats"]["overloads"] == 3
+
+
+def test_overload_of_another_group_during_a_move_faults_and_holds():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    session = Session(cfg, SessionOptions())
+    session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0), ((0.5, 0.0), (0.6, 1.0), (9.0, 1.0))))
+    r, log = _run_logged(session, [MoveJoint("arm", 5, math.radians(144))])
+    assert r["state"] == "FAULT"
+    assert "overloaded while joint 5 is free" in r["fault"]
+    assert r["goals_failed"] == 1
 
 
 def test_overloaded_group_blocks_the_next_move():

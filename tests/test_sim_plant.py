@@ -21,8 +21,8 @@ def arm():
     return load_config(config_path("five_unit_arm.yaml"))
 
 
-def run_with_faults(cfg, goals, faults, max_sim_s=30.0, check=True, hooks=()):
-    session = Session(cfg, SessionOptions())
+def run_with_faults(cfg, goals, faults, max_sim_s=30.0, check=True, hooks=(), scenario=None):
+    session = Session(cfg, SessionOptions(scenario=scenario))
     if check:
         session.hooks.append(InvariantChecker(cfg))
     session.hooks.extend(hooks)
@@ -169,3 +169,101 @@ def test_plant_fault_parsing_errors():
         sim.inject(PlantFault("tendon_snap", group="j9"))
     with pytest.raises(ConfigError, match=r"fault.signal: node 16 \(shaft\) has no 'tension_n'"):
         sim.inject(PlantFault("sensor_bias", node=16, signal="tension_n", value=1))
+
+
+def _release_turn_lock(cfg, sim, joint, turn_rad):
+    """Release a joint, turn the shaft by turn_rad, relock; returns the chain."""
+    chain = sim.chains["arm"]
+    name = f"j{joint}"
+    dt = cfg.period_s
+    k = 1
+    chain.tendons[name].target_mm = 0.0
+    for k in range(k, k + 100):
+        sim.step(k * dt)
+    chain.shaft.target_rad = chain.shaft.angle_rad + turn_rad
+    for k in range(k + 1, k + 300):
+        sim.step(k * dt)
+    chain.tendons[name].target_mm = 4.0
+    for k in range(k + 1, k + 200):
+        sim.step(k * dt)
+    return chain
+
+
+def test_misaligned_ring_within_the_capture_window_cams_onto_the_nearest_tooth():
+    cfg = arm()
+    sim = enabled_sim(cfg)
+    chain = _release_turn_lock(cfg, sim, 3, math.radians(-10))  # 10° off tooth 0, window 16.2°
+    assert chain.engaged[2] and chain.q_rad[2] == pytest.approx(0.0, abs=1e-12)
+    assert chain.perch_events == []
+
+
+def test_ring_tip_on_tip_stays_perched_and_unmeshed():
+    cfg = arm()
+    sim = enabled_sim(cfg)
+    sc = cfg.chain(None).shaft
+    lag = sc.friction_nmm / sc.torsional_stiffness_nmm_per_rad
+    chain = _release_turn_lock(cfg, sim, 3, math.radians(18) + lag)  # half a tooth: tip on tip
+    assert not chain.engaged[2]
+    assert chain.tendons["j3"].tension_n >= 30.0  # the tendon is tight all the same
+    assert chain.perch_events and chain.perch_events[0][1] == 3
+    assert abs(math.degrees(chain.perch_events[0][2])) > 16.2
+
+
+def test_capture_window_config_is_checked():
+    import yaml
+    from plc_ctrl.config import parse_config
+
+    d = yaml.safe_load(config_path("five_unit_arm.yaml").read_text())
+    d["chains"][0]["units"][1] = {"capture_window_deg": 25}
+    with pytest.raises(ConfigError, match=r"chains\[0\].units\[1\].capture_window_deg: must be in \(0, 18\], got 25"):
+        parse_config(d, "robot.yaml")
+    d["chains"][0]["units"][1] = {"capture_window_deg": 10}
+    assert math.degrees(parse_config(d, "robot.yaml").chain(None).units[1].capture_window_rad) == pytest.approx(10)
+
+
+def test_bus_off_on_the_host_trips_the_node_watchdogs_and_latches_a_fault():
+    from plc_ctrl.io.faultbus import BusOff
+    from plc_ctrl.sim.scenario import Scenario
+
+    cfg = arm()
+    scenario = Scenario("bus_off", "", 0, (BusOff(start_s=1.0, end_s=1.3),), (), (), ())
+    session = Session(cfg, SessionOptions(scenario=scenario))
+    session.submit([MoveJoint("arm", 2, math.radians(72))])
+    c = session.controller
+    fault_at = None
+    for k in range(int(1.4 / cfg.period_s)):  # the daemon keeps ticking through the outage
+        session.tick(k * cfg.period_s)
+        if fault_at is None and c.state == "FAULT":
+            fault_at = k * cfg.period_s
+    r = session.summary()
+    session.close()
+    assert r["state"] == "FAULT"
+    assert "telemetry stale" in r["fault"] or "heartbeat late" in r["fault"]
+    assert 1.0 < fault_at <= 1.0 + cfg.safety.telemetry_timeout_s + 2 / cfg.bus.status_rate_hz
+    assert r["bus"]["tx_failures"] > 0
+    # the nodes, cut off from setpoints, held by themselves and latched WATCHDOG
+    assert all(n.faults & Fault.WATCHDOG for n in session.sim.nodes.values())
+    assert all(n.state == NodeState.FAULT for n in session.sim.nodes.values())
+
+
+def test_delayed_shaft_status_within_the_telemetry_timeout_is_tolerated():
+    from plc_ctrl.io.faultbus import Delay, by_message
+    from plc_ctrl.sim.scenario import Scenario
+
+    cfg = arm()
+    scenario = Scenario("delay", "", 0, (Delay(match=by_message("ShaftStatus"), steps=5, direction="rx"),), (), (), ())
+    r, _ = run_with_faults(cfg, [MoveJoint("arm", 4, math.radians(144))], [], scenario=scenario)
+    assert r["state"] == "STOPPED" and r["goals_failed"] == 0, r["fault"]
+    assert_angles_equal(r["q_deg_true"], [0, 0, 0, 144, 0])
+    assert r["injected"]["delayed"] > 100
+
+
+def test_duplicated_setpoints_change_nothing():
+    from plc_ctrl.io.faultbus import Duplicate
+    from plc_ctrl.sim.scenario import Scenario
+
+    cfg = arm()
+    scenario = Scenario("dup", "", 0, (Duplicate(copies=2, direction="tx"),), (), (), ())
+    r, _ = run_with_faults(cfg, [MoveJoint("arm", 1, math.radians(36))], [], scenario=scenario)
+    assert r["state"] == "STOPPED"
+    assert_angles_equal(r["q_deg_true"], [36, 0, 0, 0, 0])

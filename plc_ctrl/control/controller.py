@@ -166,6 +166,7 @@ class Controller:
         self._last_shaft_sent: dict[str, float] = {}
         self._dbc_hash = dbc_hash_u32()
         self._enabling_since_s = 0.0
+        self._connecting_since_s = 0.0
 
         self.goals: list[Goal] = []
         self._goal: Goal | None = None
@@ -182,6 +183,7 @@ class Controller:
         self.fault_reason: str | None = None
         self.goals_done = 0
         self.goals_failed = 0
+        self.goals_aborted = 0
         self.stats = {"ticks": 0, "protocol_errors": 0, "unknown_nodes": 0, "clamped_setpoints": 0,
                       "frames_in": 0, "frames_out": 0, "overloads": 0}
         self._events: list[dict[str, Any]] = []
@@ -234,8 +236,15 @@ class Controller:
             self._estop_requested = False
             out.append(encode("EStop", reason=1))
             self._fault("e-stop requested")
-        self._check_nodes(now_s)
-        self._update(now_s)
+        clear, self._clear_requested = self._clear_requested, False
+        if clear and self.state != "FAULT":
+            self._event("clear_ignored", level="warning", state=self.state)  # a clear acts on a fault now, not later
+            clear = False
+        try:
+            self._check_nodes(now_s)
+            self._update(now_s, clear)
+        except Exception as e:  # a bug must hold the robot, not kill the daemon
+            self._fault(f"internal error: {type(e).__name__}: {e}")
         out.extend(self._pending_commands)
         self._pending_commands = []
         out.extend(self._setpoint_frames())
@@ -258,17 +267,17 @@ class Controller:
         if msg.name == "Heartbeat":
             s = msg.signals
             state = int(s["state"])
+            try:
+                new_state = NodeState(state)
+            except ValueError:  # not a heartbeat we can trust: it does not refresh the node
+                self.stats["protocol_errors"] += 1
+                self._event("protocol_error", level="warning", error=f"node {mon.node_id} reports unknown state {state}")
+                return
             first = not mon.seen
             mon.seen = True
             mon.last_heartbeat_s = now_s
             mon.protocol = (int(s["protocol_major"]), int(s["protocol_minor"]))
             mon.faults = int(s["fault_bits"])
-            try:
-                new_state = NodeState(state)
-            except ValueError:
-                self.stats["protocol_errors"] += 1
-                self._event("protocol_error", level="warning", error=f"node {mon.node_id} reports unknown state {state}")
-                return
             if first or new_state != mon.state:
                 self._event("node_state", node=mon.node_id, name=mon.name, state=new_state.name,
                             faults=_fault_names(mon.faults))
@@ -318,7 +327,7 @@ class Controller:
                     # missed its boot Identify (the host started later): ask for one
                     mon.identify_asked_s = now_s
                     self._pending_commands.append(encode("NodeCommand", mon.node_id, command=int(Command.IDENTIFY)))
-            if now_s > self.cfg.safety.connect_timeout_s:
+            if now_s - self._connecting_since_s > self.cfg.safety.connect_timeout_s:
                 missing = [f"{m.node_id} ({m.name})" for m in self.nodes.values() if not self._ready_to_enable(m)]
                 if missing:
                     self._fault(f"nodes not ready after {self.cfg.safety.connect_timeout_s:g} s: {', '.join(missing)}")
@@ -352,6 +361,14 @@ class Controller:
                                 f"max_tension_n {g.max_tension_n:g} N")
                     return
                 locked = all(self.joints[(c.name, j)].state == "LOCKED" for j in g.joints)  # type: ignore[attr-defined]
+                moving_here = self._active is not None and self._active.move.chain == c.name
+                if locked and moving_here and mon.overload_samples >= 2:
+                    # a ring tipped off its teeth while another joint of the chain is free: two
+                    # joints free, and the shaft might turn the wrong one
+                    self._fault(f"chain {c.name!r} group {g.name!r}: overloaded while joint "
+                                f"{self._active.move.joint} is free (tension {self._tension(g):.1f} N > locked "
+                                f"{g.locked_tension_n:g} N)")
+                    return
                 if locked and mon.overload_samples >= 2 and not mon.overloaded:
                     # the tendon stretches only when a load has tipped a ring open (lever model):
                     # its teeth may have let go, so the estimate of those joints is in doubt
@@ -450,7 +467,9 @@ class Controller:
         self._hold_at_measured()
         if self._goal is not None:
             self.goals_failed += 1
+            self._goal = None
         self._event("fault", level="error", reason=reason, previous_state=prev)
+        self._abort_goals("fault")  # a fault ends the task: after a clear nothing resumes by itself
 
     def _hold_at_measured(self) -> None:
         for c in self.cfg.chains:
@@ -463,7 +482,7 @@ class Controller:
                 self.shaft_cmd_rad[c.name] = float(ang)
 
     # -- the robot-level machine -------------------------------------------------------------
-    def _update(self, now_s: float) -> None:
+    def _update(self, now_s: float, clear: bool = False) -> None:
         st = self.state
         if st == "CONNECTING":
             if self._stop_requested:
@@ -514,8 +533,7 @@ class Controller:
             self._event("stopped", q_deg=self.q_deg(), all_locked=self.all_locked())
         elif st == "FAULT":
             self._hold_at_measured()
-            if self._clear_requested:
-                self._clear_requested = False
+            if clear:
                 self._clear(now_s)
 
     def _enable_all(self, now_s: float) -> None:
@@ -527,18 +545,20 @@ class Controller:
             self._pending_commands.append(encode("NodeCommand", node_id, command=int(Command.ENABLE)))
 
     def _clear(self, now_s: float) -> None:
+        """Clear faults and start over from the handshake: every node is identified again and
+        its limits rewritten (it may have rebooted), then enabled from the measured state."""
         self._event("clear_faults", reason_was=self.fault_reason)
         for node_id, mon in sorted(self.nodes.items()):
-            if mon.state == NodeState.FAULT or mon.faults:
-                self._pending_commands.append(encode("NodeCommand", node_id, command=int(Command.CLEAR_FAULTS)))
+            cmd = Command.CLEAR_FAULTS if (mon.state == NodeState.FAULT or mon.faults) else Command.DISABLE
+            self._pending_commands.append(encode("NodeCommand", node_id, command=int(cmd)))
+            mon.identify = None
+            mon.identify_asked_s = -math.inf
+            mon.params_todo = []
         self.fault_reason = None
-        self._goal = None
-        self._plan = []
+        self._abort_goals("cleared after a fault")
         self._active = None
-        self.goals.clear()
+        self._connecting_since_s = now_s
         self.robot.clear()  # type: ignore[attr-defined]
-        # nodes drop to PRE_OPERATIONAL on clear; enable again from the measured state
-        self._enable_all(now_s)
 
     # -- start-up: lock every tendon that is not locked --------------------------------------
     def _start_prepare(self, now_s: float) -> None:
@@ -553,8 +573,8 @@ class Controller:
                     continue
                 for j in g.joints:
                     jm = self.joints[(c.name, j)]
-                    if tension < g.engage_tension_n and jm.state == "LOCKED":  # type: ignore[attr-defined]
-                        jm.found_free()  # type: ignore[attr-defined]
+                    if jm.state == "LOCKED":  # type: ignore[attr-defined]
+                        jm.found_free()  # below the lock tension: not trusted to hold, lock it again
                     if jm.state != "LOCKING":  # type: ignore[attr-defined]
                         jm.lock()  # type: ignore[attr-defined]
                 self._prepare_moves[g.name] = self._tendon_move(g, g.locked_position_mm, now_s)
@@ -581,8 +601,20 @@ class Controller:
         return not pending
 
     # -- goals -------------------------------------------------------------------------------
+    def _abort_goals(self, why: str) -> None:
+        """The goal in progress (if any) and every queued one are dropped, and counted."""
+        dropped = ([self._goal] if self._goal is not None else []) + list(self.goals)
+        if dropped:
+            self.goals_aborted += len(dropped)
+            self._event("goals_aborted", level="warning", why=why, where=[g.where for g in dropped])
+        self._goal = None
+        self._plan = []
+        self.goals.clear()
+
     def _next_goal(self, now_s: float) -> None:
-        if self._stop_requested or not self.goals:
+        if self._stop_requested and self.goals:
+            self._abort_goals("stop requested")
+        if not self.goals:
             self._goal = None
             self.robot.finish()  # type: ignore[attr-defined]
             return
@@ -618,12 +650,19 @@ class Controller:
             self._next_goal(now_s)
             return
         if isinstance(g, Wait):
-            if now_s - self._goal_start_s + _EPS >= g.duration_s:
+            if self._stop_requested:
+                self._abort_goals("stop requested")
+                self._next_goal(now_s)
+            elif now_s - self._goal_start_s + _EPS >= g.duration_s:
                 self._goal_done(now_s)
             return
         if self._active is None:
-            if not self._plan or self._stop_requested:
+            if not self._plan:
                 self._goal_done(now_s)
+                return
+            if self._stop_requested:  # between joint moves: stop here, the goal is not reached
+                self._abort_goals("stop requested")
+                self._next_goal(now_s)
                 return
             self._begin_move(self._plan.pop(0), now_s)
             if self._active is None:
@@ -753,11 +792,18 @@ class Controller:
         if start is None:
             start = float(self.nodes[g.node_id].status.get("position_mm", target_mm))
         limits = AxisLimits(g.max_speed_mm_s, g.max_accel_mm_s2, g.max_jerk_mm_s3)
-        return Move(start, target_mm, limits, now_s, upper=safety.max_tendon_position_mm(g))
+        # a start above the limit (a reading, an overshoot) may still move down; never further up
+        return Move(start, target_mm, limits, now_s, upper=max(safety.max_tendon_position_mm(g), start))
 
     def _setpoint_frames(self) -> list[Frame]:
         if self.state in ("CONNECTING", "CONFIGURING", "STOPPED") or (self.state == "ENABLING" and not self.tendon_cmd_mm):
             return []
+        for c in self.cfg.chains:  # invariant 1 first, so every frame of the tick agrees on the mode
+            shaft = self.shaft_cmd_rad.get(c.name)
+            if (shaft is not None and self._mode == Mode.POSITION
+                    and shaft != self._last_shaft_sent.get(c.name, shaft) and not safety.shaft_may_turn(c, self.joints)):
+                self._fault(f"chain {c.name!r}: shaft commanded to turn while not exactly one single-joint "
+                            f"group is free and rotating (invariant 1)")
         out = []
         counter = self._counter
         self._counter = (self._counter + 1) & 0xFF
@@ -775,11 +821,6 @@ class Controller:
             shaft = self.shaft_cmd_rad.get(c.name)
             if shaft is None:
                 continue
-            if (self._mode == Mode.POSITION and shaft != self._last_shaft_sent.get(c.name, shaft)
-                    and not safety.shaft_may_turn(c, self.joints)):
-                self._fault(f"chain {c.name!r}: shaft commanded to turn while not exactly one single-joint "
-                            f"group is free and rotating (invariant 1)")
-                shaft = self.shaft_cmd_rad[c.name]
             self._last_shaft_sent[c.name] = shaft
             out.append(encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(self._mode),
                               counter=counter))

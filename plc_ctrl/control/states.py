@@ -6,7 +6,7 @@ together, so the controller triggers every joint of the group at once.
 
 Robot level: CONNECTING → CONFIGURING (limits written to the nodes and read back) → ENABLING →
 PREPARING → IDLE ⇄ EXECUTING, STOPPING → STOPPED; any state
-→ FAULT (latched), FAULT → ENABLING only by an explicit clear.
+→ FAULT (latched), FAULT → CONNECTING only by an explicit clear (the handshake again).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ ROBOT_TRANSITIONS = [
      "dest": "STOPPING"},
     {"trigger": "stopped", "source": "STOPPING", "dest": "STOPPED"},
     {"trigger": "fault", "source": "*", "dest": "FAULT"},
-    {"trigger": "clear", "source": "FAULT", "dest": "ENABLING"},
+    {"trigger": "clear", "source": "FAULT", "dest": "CONNECTING"},  # the full handshake again
 ]
 
 

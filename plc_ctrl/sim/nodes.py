@@ -28,6 +28,7 @@ from firmware_protocol import (
 )
 
 _EPS_S = 1e-9
+MAX_SHAFT_SETPOINT_JUMP_RAD = 0.5
 
 
 class _Periodic:
@@ -67,6 +68,7 @@ class SimNode(abc.ABC):
         self.silenced = False  # fault injection: the node sends nothing
         self.sensor_offset: dict[str, float] = {}  # fault injection: added to reported signals
         self.setpoints_seen = 0
+        self._last_setpoint_counter: int | None = None
 
     # -- host → node ---------------------------------------------------------------------
     def on_frame(self, msg: Decoded, now_s: float) -> None:
@@ -125,6 +127,7 @@ class SimNode(abc.ABC):
             self.hold()
             self.state = NodeState.OPERATIONAL
             self._last_setpoint_s = now_s
+            self._last_setpoint_counter = None
         elif command == Command.DISABLE and self.state == NodeState.OPERATIONAL:
             self.hold()
             self.state = NodeState.PRE_OPERATIONAL
@@ -146,10 +149,20 @@ class SimNode(abc.ABC):
     def reading(self, signal: str, value: float) -> float:
         return value + self.sensor_offset.get(signal, 0.0)
 
-    def accept_setpoint(self, now_s: float) -> bool:
-        """Whether a setpoint may act now; feeds the watchdog when it may."""
+    def accept_setpoint(self, now_s: float, mode: int, counter: int) -> bool:
+        """Whether a setpoint may act now; feeds the watchdog only when it may.
+
+        Only OPERATIONAL accepts; a mode other than HOLD/POSITION is a BAD_SETPOINT; a frame
+        whose rolling counter did not advance (a repeat, a stale copy) is ignored and does not
+        feed the watchdog."""
         if self.state != NodeState.OPERATIONAL:
             return False
+        if mode not in (Mode.HOLD, Mode.POSITION):
+            self.latch(Fault.BAD_SETPOINT)
+            return False
+        if counter == self._last_setpoint_counter:
+            return False
+        self._last_setpoint_counter = counter
         self._last_setpoint_s = now_s
         self.setpoints_seen += 1
         return True
@@ -230,7 +243,7 @@ class TendonNode(SimNode):
             if self.state == NodeState.OPERATIONAL:
                 self.latch(Fault.BAD_SETPOINT)
             return
-        if not self.accept_setpoint(now_s):
+        if not self.accept_setpoint(now_s, int(msg.signals["mode"]), int(msg.signals["counter"])):
             return
         if int(msg.signals["mode"]) == Mode.POSITION:
             self.target_mm = pos
@@ -294,10 +307,14 @@ class ShaftNode(SimNode):
     def _on_message(self, msg: Decoded, now_s: float) -> None:
         if msg.name != "ShaftSetpoint":
             return
-        if not self.accept_setpoint(now_s):
+        angle = float(msg.signals["angle_rad"])
+        if self.state == NodeState.OPERATIONAL and abs(angle - self.target_rad) > MAX_SHAFT_SETPOINT_JUMP_RAD:
+            self.latch(Fault.BAD_SETPOINT)  # a streamed trajectory never jumps this far in one step
+            return
+        if not self.accept_setpoint(now_s, int(msg.signals["mode"]), int(msg.signals["counter"])):
             return
         if int(msg.signals["mode"]) == Mode.POSITION:
-            self.target_rad = float(msg.signals["angle_rad"])
+            self.target_rad = angle
         else:
             self.hold()
 

@@ -66,8 +66,12 @@ class SimChain:
         self.slip_events: list[tuple[float, int, int]] = []  # (t, joint, teeth slipped)
         self._lift_tooth = np.zeros(n, dtype=int)
         self._tooth_height_mm = np.array([u.tooth_height_mm for u in cfg.units])
+        self._capture_rad = np.array([u.capture_window_rad for u in cfg.units])
+        self.perched = np.zeros(n, dtype=bool)
+        self.perch_events: list[tuple[float, int, float]] = []  # (t, joint, misalignment rad)
         self.update_tensions()
         self.engaged = self._engaged_now()
+        self.q_rad[self.engaged] = np.round(self.q_rad[self.engaged] / self.tooth_rad) * self.tooth_rad
 
     def group_tension_n(self, gi: int) -> float:
         if self.snapped[gi]:
@@ -122,6 +126,18 @@ class SimChain:
             node.check_limits()
         engaged = self._engaged_now()
         newly = engaged & ~self.engaged
+        if newly.any():  # a ring pressed down within the capture window of a tooth meshes;
+            # beyond it, it sits tooth tip on tooth tip (perched): pressed, but not meshed
+            off = self.q_rad - np.round(self.q_rad / self.tooth_rad) * self.tooth_rad
+            perched = newly & (np.abs(off) > self._capture_rad)
+            if perched.any():
+                for j in np.flatnonzero(perched & ~self.perched):
+                    self.perch_events.append((now_s, int(j) + 1, float(off[j])))
+            self.perched = perched
+            engaged = engaged & ~perched
+            newly = newly & ~perched
+        else:
+            self.perched = np.zeros_like(engaged)
         if newly.any():  # the ring cams onto the nearest tooth, turning the shaft's end with it
             snapped = np.round(self.q_rad[newly] / self.tooth_rad) * self.tooth_rad
             self.twist_rad -= float(np.sum(snapped - self.q_rad[newly]))

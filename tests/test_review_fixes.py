@@ -1,0 +1,165 @@
+"""Edge cases found in review: each one once crashed, misreported, or broke a latch."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from firmware_protocol import Fault, NodeState, encode
+from plc_ctrl.config import ConfigError, load_config, parse_config
+from plc_ctrl.control.controller import Controller, MoveJoint, Reconfigure, Wait
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.sim import PlantFault, SimRobot
+
+from .conftest import ROOT, assert_angles_equal, config_path
+
+
+def arm():
+    return load_config(config_path("five_unit_arm.yaml"))
+
+
+def test_start_with_a_half_tight_tendon_relocks_it():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    node = session.sim.nodes[1]
+    node.position_mm = node.target_mm = 3.0  # 20 N: engaged, but under lock_tension_min_n 30 N
+    session.submit([MoveJoint("arm", 2, math.radians(36))])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    assert r["state"] == "STOPPED", r["fault"]
+    assert r["joint_states"]["1"] == ["LOCKED", "FREE", "LOCKING", "LOCKED"]
+    assert session.sim.nodes[1].tension_n == pytest.approx(40.0)
+
+
+def test_a_clear_sent_before_a_fault_does_not_clear_it():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    c = session.controller
+    for k in range(100):
+        session.tick(k * cfg.period_s)
+    assert c.state == "IDLE"
+    c.request_clear_faults()  # nothing to clear yet
+    session.tick(100 * cfg.period_s)
+    c.request_estop()
+    for k in range(101, 200):
+        session.tick(k * cfg.period_s)
+    session.close()
+    assert c.state == "FAULT"  # still latched
+
+
+def test_a_reading_above_the_tension_limit_does_not_crash_the_move():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    session.sim.inject(PlantFault("sensor_bias", start_s=0.0, node=2, signal="position_mm", value=1.2))
+    session.submit([MoveJoint("arm", 2, math.radians(36))])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    # the host plans down from the reading it has; the move completes
+    assert r["state"] == "STOPPED" and "internal error" not in str(r["fault"])
+    assert_angles_equal(r["q_deg_true"], [0, 36, 0, 0, 0])
+
+
+def test_stop_between_moves_aborts_the_goal_and_says_so():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    c = session.controller
+    session.submit([Reconfigure("arm", tuple(math.radians(q) for q in (36, 72, 108, 0, 0))), Wait(1.0)])
+    k = 0
+    while c.q_deg()["arm"][1] != pytest.approx(72.0) or c.joints[("arm", 2)].state != "LOCKED":
+        session.tick(k * cfg.period_s)
+        k += 1
+    c.request_stop()
+    while c.state != "STOPPED":
+        session.tick(k * cfg.period_s)
+        k += 1
+    r = session.summary()
+    session.close()
+    assert r["goals_done"] == 0 and r["goals_aborted"] == 2
+    assert_angles_equal(r["q_deg_estimated"], [36, 72, 0, 0, 0])
+    assert r["all_locked"]
+
+
+def test_stop_ends_a_wait_at_once():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    c = session.controller
+    session.submit([Wait(30.0)])
+    k = 0
+    for k in range(200):
+        session.tick(k * cfg.period_s)
+    c.request_stop()
+    for j in range(10):
+        session.tick((k + 1 + j) * cfg.period_s)
+    session.close()
+    assert c.state == "STOPPED" and c.goals_aborted == 1
+
+
+def test_heartbeat_with_an_unknown_state_does_not_keep_a_node_alive():
+    cfg = arm()
+    c = Controller(cfg)
+    good = encode("Heartbeat", 1, state=2, fault_bits=0, protocol_major=1, protocol_minor=0, node_kind=1, counter=0)
+    bad = encode("Heartbeat", 1, state=9, fault_bits=0, protocol_major=1, protocol_minor=0, node_kind=1, counter=1)
+    c.step(0.0, [good])
+    assert c.nodes[1].last_heartbeat_s == 0.0
+    c.step(0.1, [bad])
+    assert c.nodes[1].last_heartbeat_s == 0.0 and c.stats["protocol_errors"] == 1
+
+
+def test_node_refuses_a_bad_mode_and_ignores_repeated_counters():
+    cfg = arm()
+    sim = SimRobot(cfg)
+    node = sim.nodes[1]
+    node.state = NodeState.OPERATIONAL
+    node._last_setpoint_s = 0.0
+    sp = encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=7)
+    sim.receive([sp], 0.01)
+    sim.receive([sp, sp], 0.05)  # the same frame again: no fresh setpoint
+    assert node.setpoints_seen == 1 and node._last_setpoint_s == 0.01
+    sim.step(0.0)
+    sim.step(0.12)  # 0.11 s since the last fresh setpoint > 0.1 s watchdog
+    assert node.faults & Fault.WATCHDOG
+    other = sim.nodes[2]
+    other.state = NodeState.OPERATIONAL
+    sim.receive([encode("TendonSetpoint", 2, position_mm=4.0, mode=7, counter=1)], 0.2)
+    assert other.state == NodeState.FAULT and other.faults & Fault.BAD_SETPOINT
+
+
+def test_config_refuses_a_shaft_lag_beyond_a_quarter_tooth():
+    d = yaml.safe_load(config_path("five_unit_arm.yaml").read_text())
+    d["chains"][0]["unit_defaults"]["teeth"] = 72  # 5° a tooth
+    d["chains"][0]["shaft"]["friction_nmm"] = 150  # lag 150 / 2000 rad = 4.3°
+    with pytest.raises(ConfigError, match=r"robot.yaml: chains\[0\].shaft: the free joint lags the motor 4.30°"):
+        parse_config(d, "robot.yaml")
+
+
+def test_realtime_daemon_at_1khz_still_answers_sigterm(tmp_path):
+    d = yaml.safe_load(config_path("bench_single_unit.yaml").read_text())
+    d["control_rate_hz"] = 1000
+    cfg_path = tmp_path / "fast.yaml"
+    cfg_path.write_text(yaml.safe_dump(d))
+    proc = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", str(cfg_path), "--sim", "--json",
+                             "--state-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=ROOT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        log = tmp_path / "events.jsonl"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (log.exists() and '"ready"' in log.read_text()):
+            time.sleep(0.05)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    r = json.loads(out)
+    assert r["state"] == "STOPPED" and r["all_locked"]
+    assert r["loop"]["period_ms"] == 1.0
