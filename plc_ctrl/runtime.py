@@ -152,6 +152,8 @@ class Session:
             "bus": {"tx_frames": self.host_port.tx_frames, "tx_failures": self.host_port.tx_failures,
                     "tx_dropped": self.host_port.tx_dropped, "rx_frames": self.host_port.rx_frames},
             "notes": list(self.notes),
+            "nodes": {str(m.node_id): {"name": m.name, "state": m.state.name, "status_counter_gaps": m.counter_gaps}
+                      for m in c.nodes.values()},
         }
         if self.sim is not None:
             out["sim"] = {

@@ -225,3 +225,37 @@ def test_every_shipped_config_moves_the_last_joint_of_every_chain(config):
         assert_angles_equal(session.controller.q_deg()[c.name], want)
         assert_angles_equal(session.sim.q_deg()[c.name], want)
     assert chk.shaft_moves > 0
+
+
+def test_determinism_with_seeded_bus_faults_same_frames_and_same_event_log():
+    """Same config + task + seed → the identical frame sequence and event log (virtual timestamps),
+    even with random frame drops injected on the bus."""
+    from plc_ctrl.io.faultbus import Drop, by_message
+    from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+    from plc_ctrl.sim.scenario import Scenario
+
+    cfg = load_config(config_path("gripper.yaml"))
+    scenario = Scenario("drops", "", 42, (Drop(match=by_message("TendonStatus"), rate=0.1, direction="rx"),), (), (), ())
+
+    def run_once():
+        frames, events = [], []
+        session = Session(cfg, SessionOptions(scenario=scenario))
+        session.hooks.append(lambda s, t, out: frames.extend((t, f.can_id, f.data) for f in out))
+        orig = session._handle_events
+        session._handle_events = lambda evs: (events.extend(evs), orig(evs))
+        session.submit([MoveJoint("left", 1, math.radians(72)), MoveJoint("right", 2, math.radians(-36))])
+        r = run_lockstep(session, 60.0)
+        session.close()
+        return frames, events, r
+
+    f1, e1, r1 = run_once()
+    f2, e2, r2 = run_once()
+    assert r1["state"] == "STOPPED", r1["fault"]
+    assert r1["injected"]["dropped"] > 10  # the drops really happened
+    # and the host counted them, as gaps in the rolling status counters
+    # (a drop after a node's last received status is not seen as a gap yet: at most one per node)
+    gaps = sum(n["status_counter_gaps"] for n in r1["nodes"].values())
+    assert r1["injected"]["dropped"] - 6 <= gaps <= r1["injected"]["dropped"]
+    assert f1 == f2
+    assert e1 == e2
+    assert any(e["event"] == "joint_locked" for e in e1)
