@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", help="CAN channel, e.g. can0 (with --interface)")
     p.add_argument("--run", metavar="TASK", help="task file to execute, then exit")
     p.add_argument("--scenario", metavar="FILE", help="with --sim: faults, loads and screws to inject (YAML)")
+    p.add_argument("--clear-faults", action="store_true",
+                   help="clear faults the nodes latched before plcd started (after you have checked why)")
     p.add_argument("--state-dir", type=Path, help="directory for events.jsonl and journal.json")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -93,10 +95,17 @@ async def run_realtime(session: Session, duration_s: float | None = None) -> Loo
         c.request_stop()
         session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "count": stop_signals})
 
+    def on_clear() -> None:
+        c.request_clear_faults()
+        session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "signal": "SIGUSR1",
+                      "action": "clear faults"})
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal)
+    loop.add_signal_handler(signal.SIGUSR1, on_clear)
     t0 = time.monotonic()
     k = 0
+    fault_since: float | None = None
     try:
         while True:
             deadline = t0 + k * period
@@ -108,8 +117,15 @@ async def run_realtime(session: Session, duration_s: float | None = None) -> Loo
             timing.compute_s.append(done - woke)
             if c.state == "STOPPED":
                 break
-            if c.state == "FAULT" and stop_signals:
-                break
+            if c.state == "FAULT":
+                if stop_signals:
+                    break
+                if getattr(session, "exit_when_idle", False):  # a task run ends on a fault, after a short hold
+                    fault_since = woke if fault_since is None else fault_since
+                    if woke - fault_since > 0.5:
+                        break
+            else:
+                fault_since = None
             if duration_s is not None and woke - t0 >= duration_s:
                 c.request_stop()
             if session.opts.sim and c.state == "IDLE" and not c.busy and getattr(session, "exit_when_idle", False):
@@ -121,7 +137,7 @@ async def run_realtime(session: Session, duration_s: float | None = None) -> Loo
                 timing.skipped_ticks += missed
                 k += missed
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
     return timing
 
@@ -178,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
                                               channel=args.channel, state_dir=args.state_dir, log=log,
-                                              scenario=scenario))
+                                              scenario=scenario, clear_node_faults_at_start=args.clear_faults))
     except JournalError as e:
         print(f"plcd: {e}", file=sys.stderr)
         log.close()

@@ -35,6 +35,7 @@ class SessionOptions:
     sim_protocol_version: tuple[int, int] | None = None
     wrap_host_bus: Callable[[Any], Any] | None = None  # e.g. a fault-injecting wrapper
     scenario: Any = None  # plc_ctrl.sim.scenario.Scenario: bus faults, plant faults, loads, screws
+    clear_node_faults_at_start: bool = False  # plcd --clear-faults
 
 
 class Session:
@@ -58,7 +59,7 @@ class Session:
                                       f"the estimate of that joint is uncertain until verified")
             self.journal = JournalWriter(opts.state_dir)
         self._in_motion: dict[str, Any] | None = None
-        self.controller = Controller(cfg, q0)
+        self.controller = Controller(cfg, q0, clear_node_faults_at_start=opts.clear_node_faults_at_start)
 
         channel = opts.channel or new_virtual_channel()
         self.sim: SimRobot | None = None

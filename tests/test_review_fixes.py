@@ -163,3 +163,69 @@ def test_realtime_daemon_at_1khz_still_answers_sigterm(tmp_path):
     r = json.loads(out)
     assert r["state"] == "STOPPED" and r["all_locked"]
     assert r["loop"]["period_ms"] == 1.0
+
+
+def _prefaulted_session(clear: bool):
+    cfg = arm()
+    session = Session(cfg, SessionOptions(clear_node_faults_at_start=clear))
+    node = session.sim.nodes[3]
+    node.state = NodeState.FAULT  # latched before plcd started (say, a watchdog when the last host died)
+    node.faults = Fault.WATCHDOG
+    return session
+
+
+def test_node_in_fault_from_before_is_not_cleared_without_being_asked():
+    session = _prefaulted_session(clear=False)
+    r = run_lockstep(session, 10.0)
+    session.close()
+    assert r["state"] == "FAULT"
+    assert ("node 3 (j3) is in FAULT with faults ['WATCHDOG'] from before: check it, then start plcd "
+            "with --clear-faults") in r["fault"]
+
+
+def test_clear_faults_at_start_clears_and_connects():
+    session = _prefaulted_session(clear=True)
+    session.submit([MoveJoint("arm", 3, math.radians(36))])
+    r = run_lockstep(session, 10.0)
+    session.close()
+    assert r["state"] == "STOPPED", r["fault"]
+    assert_angles_equal(r["q_deg_true"], [0, 0, 36, 0, 0])
+
+
+def test_realtime_daemon_holds_on_a_fault_and_sigusr1_clears_it(tmp_path):
+    scenario = tmp_path / "dropout.yaml"
+    scenario.write_text("description: node 2 silent\nbus:\n  - {kind: silence, node: 2, start_s: 1.0, end_s: 1.3}\n")
+    proc = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", str(config_path("five_unit_arm.yaml")),
+                             "--sim", "--json", "--state-dir", str(tmp_path), "--scenario", str(scenario)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    log = tmp_path / "events.jsonl"
+
+    def wait_for(text, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if log.exists() and text in log.read_text():
+                return True
+            time.sleep(0.05)
+        return False
+
+    try:
+        assert wait_for('"event": "fault"'), "no fault"
+        time.sleep(0.5)  # the node is back; the fault stays latched
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGUSR1)
+        assert wait_for('"event": "clear_faults"')
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and log.read_text().count('"event": "ready"') < 2:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    r = json.loads(out)
+    assert r["state"] == "STOPPED" and r["all_locked"]
+    states = r["robot_states"]
+    i = states.index("FAULT")
+    assert states[i:i + 6] == ["FAULT", "CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE"]

@@ -94,6 +94,7 @@ class NodeMonitor:
     overload_samples: int = 0  # consecutive status samples well above the locked tension
     overloaded: bool = False
     identify: dict[str, int] | None = None  # the node's Identify: protocol, kind, DBC hash
+    cleared_at_start: bool = False
     identify_asked_s: float = -math.inf
     # parameter writes before enabling: (param, value) still to go, the one in flight
     params_todo: list[tuple[ParamId, float]] = field(default_factory=list)
@@ -134,8 +135,10 @@ class _ActiveMove:
 
 
 class Controller:
-    def __init__(self, cfg: RobotConfig, q_rad: dict[str, list[float]] | None = None):
+    def __init__(self, cfg: RobotConfig, q_rad: dict[str, list[float]] | None = None,
+                 clear_node_faults_at_start: bool = False):
         self.cfg = cfg
+        self.clear_node_faults_at_start = clear_node_faults_at_start
         self.robot = RobotModel()
         make_robot_machine(self.robot)
         self.joints: dict[tuple[str, int], JointModel] = {}
@@ -327,10 +330,16 @@ class Controller:
                     # missed its boot Identify (the host started later): ask for one
                     mon.identify_asked_s = now_s
                     self._pending_commands.append(encode("NodeCommand", mon.node_id, command=int(Command.IDENTIFY)))
+                if mon.seen and mon.state == NodeState.FAULT and self.clear_node_faults_at_start and not mon.cleared_at_start:
+                    # the operator asked for it (plcd --clear-faults): faults latched before we started
+                    mon.cleared_at_start = True
+                    self._event("clear_faults_at_start", level="warning", node=mon.node_id, name=mon.name,
+                                faults=_fault_names(mon.faults))
+                    self._pending_commands.append(encode("NodeCommand", mon.node_id, command=int(Command.CLEAR_FAULTS)))
             if now_s - self._connecting_since_s > self.cfg.safety.connect_timeout_s:
-                missing = [f"{m.node_id} ({m.name})" for m in self.nodes.values() if not self._ready_to_enable(m)]
+                missing = [self._why_not_ready(m) for m in self.nodes.values() if not self._ready_to_enable(m)]
                 if missing:
-                    self._fault(f"nodes not ready after {self.cfg.safety.connect_timeout_s:g} s: {', '.join(missing)}")
+                    self._fault(f"nodes not ready after {self.cfg.safety.connect_timeout_s:g} s: {'; '.join(missing)}")
             return
         sfty = self.cfg.safety
         for mon in self.nodes.values():
@@ -391,6 +400,21 @@ class Controller:
         return (mon.seen and mon.state == NodeState.PRE_OPERATIONAL and mon.protocol is not None
                 and mon.protocol[0] == PROTOCOL_VERSION[0] and bool(mon.status)
                 and mon.identify is not None and not self._identify_problem(mon))
+
+    def _why_not_ready(self, mon: NodeMonitor) -> str:
+        who = f"node {mon.node_id} ({mon.name})"
+        if not mon.seen:
+            return f"{who}: no heartbeat"
+        if mon.state == NodeState.FAULT:
+            return (f"{who} is in FAULT with faults {_fault_names(mon.faults)} from before: check it, "
+                    f"then start plcd with --clear-faults")
+        if mon.state != NodeState.PRE_OPERATIONAL:
+            return f"{who} is {mon.state.name}, not PRE_OPERATIONAL"
+        if not mon.status:
+            return f"{who}: no status frames"
+        if mon.identify is None:
+            return f"{who}: no Identify"
+        return f"{who}: {self._identify_problem(mon)}"
 
     def _identify_problem(self, mon: NodeMonitor) -> str:
         ident = mon.identify
