@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from plc_ctrl.config import ConfigError, RobotConfig, load_config
+from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.io.eventlog import EventLog
 from plc_ctrl.io.journal import JournalError
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep

@@ -8,7 +8,7 @@ sim reads and steps → host reads → Controller.step → host writes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 

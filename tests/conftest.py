@@ -1,13 +1,11 @@
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pytest
 
 from firmware_protocol import ProtocolError, decode
 from plc_ctrl.config import RobotConfig, load_config
-from plc_ctrl.control import safety
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,3 +87,62 @@ def assert_angles_equal(got, want, tol_deg=1e-6):
 @pytest.fixture(params=SHIPPED_CONFIGS)
 def shipped_config(request) -> RobotConfig:
     return load_config(config_path(request.param))
+
+
+def enabled_sim(cfg: RobotConfig):
+    """A SimRobot whose nodes are OPERATIONAL with no host (their watchdogs out of the way)."""
+    from firmware_protocol import NodeState
+    from plc_ctrl.sim import SimRobot
+
+    sim = SimRobot(cfg)
+    for node in sim.nodes.values():
+        node.state = NodeState.OPERATIONAL
+        node._last_setpoint_s = 0.0
+        node.watchdog_s = 1e9
+    return sim
+
+
+class RealtimeDaemon:
+    """plcd in real time as a subprocess, with its event log in a state dir, for signal tests."""
+
+    def __init__(self, state_dir: Path, *args: str):
+        import os
+        import subprocess
+        import sys
+
+        self.log = state_dir / "events.jsonl"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "plc_ctrl.daemon", "--sim", "--json", "--state-dir", str(state_dir), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def log_count(self, text: str) -> int:
+        return self.log.read_text().count(text) if self.log.exists() else 0
+
+    def wait_for(self, text: str, count: int = 1, timeout_s: float = 30.0) -> None:
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.log_count(text) >= count:
+                return
+            if self.proc.poll() is not None:
+                pytest.fail(f"plcd exited ({self.proc.returncode}) before {text!r}: {self.proc.stderr.read()}")
+            time.sleep(0.05)
+        pytest.fail(f"plcd never logged {text!r} {count}×")
+
+    def signal(self, sig) -> None:
+        assert self.proc.poll() is None, "plcd exited on its own"
+        self.proc.send_signal(sig)
+
+    def finish(self, timeout_s: float = 30.0) -> dict:
+        """Wait for exit; assert exit code 0; the --json result."""
+        import json
+
+        try:
+            out, err = self.proc.communicate(timeout=timeout_s)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+        assert self.proc.returncode == 0, err
+        return json.loads(out)

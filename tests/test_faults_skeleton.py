@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import can
 import pytest
 
-from firmware_protocol import Fault, Frame, Mode, NodeState, decode, encode
+from firmware_protocol import Fault, Frame, Mode, NodeState, decode
 from plc_ctrl.config import load_config
-from plc_ctrl.control.controller import MoveJoint, Reconfigure
+from plc_ctrl.control.controller import MoveJoint
 from plc_ctrl.io.bus import new_virtual_channel
 from plc_ctrl.io.journal import JournalState, read_journal, write_journal
-from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.runtime import Session, SessionOptions
 
 from .conftest import InvariantChecker, assert_angles_equal, config_path, lockstep
 

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -19,7 +15,7 @@ from plc_ctrl.control.controller import Controller, MoveJoint, Reconfigure, Wait
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import PlantFault, SimRobot
 
-from .conftest import ROOT, assert_angles_equal, config_path
+from .conftest import RealtimeDaemon, assert_angles_equal, config_path
 
 
 def arm():
@@ -145,22 +141,11 @@ def test_realtime_daemon_at_1khz_still_answers_sigterm(tmp_path):
     d["control_rate_hz"] = 1000
     cfg_path = tmp_path / "fast.yaml"
     cfg_path.write_text(yaml.safe_dump(d))
-    proc = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", str(cfg_path), "--sim", "--json",
-                             "--state-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            cwd=ROOT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    try:
-        log = tmp_path / "events.jsonl"
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (log.exists() and '"ready"' in log.read_text()):
-            time.sleep(0.05)
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
-    r = json.loads(out)
+    daemon = RealtimeDaemon(tmp_path, "--config", str(cfg_path))
+    daemon.wait_for('"event": "ready"')
+    time.sleep(0.5)
+    daemon.signal(signal.SIGTERM)
+    r = daemon.finish(timeout_s=20)
     assert r["state"] == "STOPPED" and r["all_locked"]
     assert r["loop"]["period_ms"] == 1.0
 
@@ -195,36 +180,14 @@ def test_clear_faults_at_start_clears_and_connects():
 def test_realtime_daemon_holds_on_a_fault_and_sigusr1_clears_it(tmp_path):
     scenario = tmp_path / "dropout.yaml"
     scenario.write_text("description: node 2 silent\nbus:\n  - {kind: silence, node: 2, start_s: 1.0, end_s: 1.3}\n")
-    proc = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", str(config_path("five_unit_arm.yaml")),
-                             "--sim", "--json", "--state-dir", str(tmp_path), "--scenario", str(scenario)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    log = tmp_path / "events.jsonl"
-
-    def wait_for(text, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if log.exists() and text in log.read_text():
-                return True
-            time.sleep(0.05)
-        return False
-
-    try:
-        assert wait_for('"event": "fault"'), "no fault"
-        time.sleep(0.5)  # the node is back; the fault stays latched
-        assert proc.poll() is None
-        proc.send_signal(signal.SIGUSR1)
-        assert wait_for('"event": "clear_faults"')
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and log.read_text().count('"event": "ready"') < 2:
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
-    r = json.loads(out)
+    daemon = RealtimeDaemon(tmp_path, "--config", str(config_path("five_unit_arm.yaml")), "--scenario", str(scenario))
+    daemon.wait_for('"event": "fault"')
+    time.sleep(0.5)  # the node is back; the fault stays latched
+    daemon.signal(signal.SIGUSR1)
+    daemon.wait_for('"event": "clear_faults"')
+    daemon.wait_for('"event": "ready"', count=2)
+    daemon.signal(signal.SIGTERM)
+    r = daemon.finish(timeout_s=20)
     assert r["state"] == "STOPPED" and r["all_locked"]
     states = r["robot_states"]
     i = states.index("FAULT")

@@ -9,28 +9,18 @@ import math
 import numpy as np
 import pytest
 
-from firmware_protocol import Fault, NodeState
+from firmware_protocol import Fault
 from plc_ctrl import daemon
 from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.control.controller import MoveJoint
 from plc_ctrl.model.stiffness import joint_loosening_thresholds_n
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
-from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.loads import ExternalLoad, Screw
 from plc_ctrl.sim.scenario import load_scenario, parse_scenario
 
-from .conftest import CONFIG_DIR, InvariantChecker, assert_angles_equal, config_path
+from .conftest import enabled_sim, CONFIG_DIR, assert_angles_equal, config_path
 
 SCENARIOS = CONFIG_DIR / "scenarios"
-
-
-def enabled_sim(cfg):
-    sim = SimRobot(cfg)
-    for node in sim.nodes.values():
-        node.state = NodeState.OPERATIONAL
-        node._last_setpoint_s = 0.0
-        node.watchdog_s = 1e9
-    return sim
 
 
 def run_sim(sim, t0_s, t1_s, dt_s):

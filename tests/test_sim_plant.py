@@ -14,7 +14,7 @@ from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import PlantFault, SimRobot
 from plc_ctrl.sim.faults import parse_plant_fault
 
-from .conftest import InvariantChecker, assert_angles_equal, config_path
+from .conftest import enabled_sim, InvariantChecker, assert_angles_equal, config_path
 
 
 def arm():
@@ -32,15 +32,6 @@ def run_with_faults(cfg, goals, faults, max_sim_s=30.0, check=True, hooks=(), sc
     r = run_lockstep(session, max_sim_s)
     session.close()
     return r, session
-
-
-def enabled_sim(cfg):
-    sim = SimRobot(cfg)
-    for node in sim.nodes.values():
-        node.state = NodeState.OPERATIONAL
-        node._last_setpoint_s = 0.0
-        node.watchdog_s = 1e9
-    return sim
 
 
 def test_shaft_stalls_when_no_joint_is_free():

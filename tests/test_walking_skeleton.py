@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
@@ -19,7 +15,7 @@ from plc_ctrl.config import load_config
 from plc_ctrl.control.controller import MoveJoint, Reconfigure
 from plc_ctrl.tasks import load_task
 
-from .conftest import CONFIG_DIR, ROOT, assert_angles_equal, config_path, lockstep
+from .conftest import CONFIG_DIR, RealtimeDaemon, assert_angles_equal, config_path, lockstep
 
 TARGET_DEG = [36, 72, 0, 288, 144]
 
@@ -163,30 +159,11 @@ def test_determinism_controller_alone_same_inputs_same_outputs():
 
 
 def test_realtime_daemon_sigterm_exits_cleanly_all_locked(tmp_path):
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plc_ctrl.daemon", "--config", str(config_path("five_unit_arm.yaml")), "--sim",
-         "--json", "--state-dir", str(tmp_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env=env, text=True)
-    try:
-        # wait until the daemon is up (ready event in the log), then about a second of real time
-        deadline = time.monotonic() + 30
-        log = tmp_path / "events.jsonl"
-        while time.monotonic() < deadline:
-            if log.exists() and '"ready"' in log.read_text():
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail("daemon never became ready")
-        time.sleep(1.0)
-        assert proc.poll() is None, "daemon exited on its own"
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
-    r = json.loads(out)
+    d = RealtimeDaemon(tmp_path, "--config", str(config_path("five_unit_arm.yaml")))
+    d.wait_for('"event": "ready"')
+    time.sleep(1.0)  # about a second of real time
+    d.signal(signal.SIGTERM)
+    r = d.finish()
     assert r["state"] == "STOPPED"
     assert r["all_locked"] is True
     assert r["robot_states"][-2:] == ["STOPPING", "STOPPED"]

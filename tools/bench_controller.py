@@ -8,7 +8,6 @@ bus + controller), and how much faster than real time lockstep runs.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
