@@ -91,6 +91,18 @@ class IdentifyReason(enum.IntEnum):
 
 # (node kind, param) → unit of the ParamRequest/ParamResponse ``value`` signal; a pair not listed
 # answers UNKNOWN_PARAM.
+# The largest value a node accepts for each limit (a write beyond is OUT_OF_RANGE). The config
+# loader holds configs to these, so a config never asks a node for what it will refuse.
+NODE_HARD_LIMITS: dict[tuple[NodeKind, ParamId], float] = {
+    (NodeKind.TENDON, ParamId.MAX_TENSION): 300.0,
+    (NodeKind.TENDON, ParamId.MAX_SPEED): 100.0,
+    (NodeKind.TENDON, ParamId.WATCHDOG_TIMEOUT): 10.0,
+    (NodeKind.SHAFT, ParamId.MAX_SPEED): 20.0,  # ShaftStatus velocity carries ±20.47 rad/s
+    (NodeKind.SHAFT, ParamId.TORQUE_LIMIT): 2000.0,  # ShaftStatus torque carries ±2047 N·mm
+    (NodeKind.SHAFT, ParamId.WATCHDOG_TIMEOUT): 10.0,
+}
+TENDON_TRAVEL_MM = (-5.0, 50.0)  # the actuator positions a tendon node accepts
+
 PARAM_UNITS: dict[tuple[NodeKind, ParamId], str] = {
     (NodeKind.TENDON, ParamId.MAX_TENSION): "N",
     (NodeKind.TENDON, ParamId.MAX_SPEED): "mm/s",
@@ -132,14 +144,14 @@ def _dbc_text_normalised(path: Path = DBC_PATH) -> bytes:
     return path.read_bytes().replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
 
-def dbc_hash() -> str:
+def dbc_hash(path: Path = DBC_PATH) -> str:
     """SHA-256 of the DBC text, first 8 hex digits: a node and the host must agree on it.
 
     The text is hashed with line endings normalised to LF. The hash is never stored in the DBC
     (the firmware gets it as ``PLC_DBC_HASH`` from ``c/plc_protocol_ids.h``, written by
     ``tools/gen_c.py``), so it is not circular.
     """
-    return hashlib.sha256(_dbc_text_normalised()).hexdigest()[:8]
+    return hashlib.sha256(_dbc_text_normalised(path)).hexdigest()[:8]
 
 
 def dbc_hash_u32() -> int:

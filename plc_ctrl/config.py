@@ -17,6 +17,11 @@ from typing import Any
 import numpy as np
 import yaml
 
+from firmware_protocol import NODE_HARD_LIMITS, TENDON_TRAVEL_MM, NodeKind, ParamId
+
+# A node's own speed limit sits above the trajectories' so tracking never trips it.
+NODE_SPEED_MARGIN = 1.5
+
 
 class ConfigError(ValueError):
     """A config (or task) file is wrong; the message names the file and key path."""
@@ -373,14 +378,17 @@ def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
         chain=chain,
         joints=tuple(joints),
         node_id=r.integer("node_id", lo=1, hi=127),
-        released_position_mm=r.number("released_position_mm", lo=-100, hi=100),
-        locked_position_mm=r.number("locked_position_mm", lo=-100, hi=100),
-        slack_position_mm=r.number("slack_position_mm", lo=-100, hi=100),
+        released_position_mm=r.number("released_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
+        locked_position_mm=r.number("locked_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
+        slack_position_mm=r.number("slack_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
         stiffness_n_per_mm=r.number("stiffness_n_per_mm", lo=0, lo_open=True),
         engage_tension_n=r.number("engage_tension_n", lo=0, lo_open=True),
         lock_tension_min_n=r.number("lock_tension_min_n", lo=0, lo_open=True),
-        max_tension_n=r.number("max_tension_n", lo=0, lo_open=True, hi=655),
-        max_speed_mm_s=r.number("max_speed_mm_s", lo=0, lo_open=True),
+        max_tension_n=r.number("max_tension_n", lo=0, lo_open=True,
+                               hi=NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_TENSION)]),
+        # the node's own limit is NODE_SPEED_MARGIN × this, and must stay within what it accepts
+        max_speed_mm_s=r.number("max_speed_mm_s", lo=0, lo_open=True,
+                                hi=round(NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_SPEED)] / NODE_SPEED_MARGIN, 3)),
         max_accel_mm_s2=r.number("max_accel_mm_s2", lo=0, lo_open=True),
         max_jerk_mm_s3=r.number("max_jerk_mm_s3", lo=0, lo_open=True),
     )
@@ -408,7 +416,8 @@ def _read_shaft(r: _Reader) -> ShaftConfig:
         max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=0, lo_open=True, hi=720)),
         max_accel_rad_s2=math.radians(r.number("max_accel_deg_s2", lo=0, lo_open=True)),
         max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=0, lo_open=True)),
-        torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True, hi=2000),  # ShaftStatus: ±2047
+        torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True,
+                                  hi=NODE_HARD_LIMITS[(NodeKind.SHAFT, ParamId.TORQUE_LIMIT)]),
         position_tolerance_rad=math.radians(r.number("position_tolerance_deg", 0.5, lo=0, lo_open=True, hi=10)),
         torsional_stiffness_nmm_per_rad=r.number("torsional_stiffness_nmm_per_rad", 2000.0, lo=0, lo_open=True),
         friction_nmm=r.number("friction_nmm", 20.0, lo=0),

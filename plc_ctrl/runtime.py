@@ -91,6 +91,8 @@ class Session:
 
     def tick(self, now_s: float) -> list[Frame]:
         self.now_s = now_s
+        if self.fault_bus is not None:
+            self.fault_bus.pump()  # release delayed frames that fell due, even on a quiet tick
         if self.sim is not None and self.sim_port is not None:
             self.sim.receive(self.sim_port.recv_all(), now_s)
             self.sim_port.send(self.sim.step(now_s))

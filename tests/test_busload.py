@@ -204,8 +204,7 @@ def test_cli_over_budget_exits_1(tmp_path, capsys):
     hot.write_text(text)
     rc = busload.main(["--config", str(hot), "--json"])
     captured = capsys.readouterr()
-    # over budget: refused by the loader (exit 2) once the check is wired into it, else reported (exit 1)
-    assert rc in (1, 2)
+    assert rc == 1  # read without the budget check, shown, then refused
     assert f"{hot}: bus: over budget" in captured.err
 
 

@@ -86,7 +86,7 @@ def test_out_of_range():
     assert error_of(d) == "robot.yaml: chains[0].units[3].beta_deg: must be in [0, 90), got 120"
     d = base()
     d["chains"][0]["tendon_groups"][0]["max_tension_n"] = -1
-    assert "chains[0].tendon_groups[0].max_tension_n: must be in (0, 655], got -1" in error_of(d)
+    assert "chains[0].tendon_groups[0].max_tension_n: must be in (0, 300], got -1" in error_of(d)
 
 
 def test_missing_key():

@@ -35,8 +35,10 @@ def test_host_writes_the_configured_limits_into_every_node():
         node.watchdog_s = 5.0
         if hasattr(node, "max_tension_n"):
             node.max_tension_n = 250.0
+            node.max_speed_mm_s = 90.0
         else:
-            node.torque_limit_nmm = 2500.0
+            node.torque_limit_nmm = 1900.0
+            node.max_speed_rad_s = 19.0
     r = run(s, [MoveJoint("left", 1, math.radians(36))])
     assert r["state"] == "STOPPED", r["fault"]
     assert "CONFIGURING" in r["robot_states"]
@@ -46,6 +48,9 @@ def test_host_writes_the_configured_limits_into_every_node():
             assert node.max_tension_n == pytest.approx(g.max_tension_n)
             assert node.watchdog_s == pytest.approx(cfg.bus.node_watchdog_s)
         assert s.sim.nodes[c.shaft.node_id].torque_limit_nmm == pytest.approx(c.shaft.torque_limit_nmm)
+        assert s.sim.nodes[c.shaft.node_id].max_speed_rad_s == pytest.approx(1.5 * c.shaft.max_speed_rad_s, abs=1e-3)
+        for g in c.groups:
+            assert s.sim.nodes[g.node_id].max_speed_mm_s == pytest.approx(1.5 * g.max_speed_mm_s)
     limits = node_limits(cfg)
     assert dict(limits[1])[ParamId.MAX_SPEED] == pytest.approx(1.5 * cfg.chains[0].groups[0].max_speed_mm_s)
 

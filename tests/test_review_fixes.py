@@ -192,3 +192,64 @@ def test_realtime_daemon_holds_on_a_fault_and_sigusr1_clears_it(tmp_path):
     states = r["robot_states"]
     i = states.index("FAULT")
     assert states[i:i + 6] == ["FAULT", "CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE"]
+
+
+def _operational_node(cfg, node_id):
+    sim = SimRobot(cfg)
+    node = sim.nodes[node_id]
+    node.state = NodeState.OPERATIONAL
+    node._last_setpoint_s = 0.0
+    return sim, node
+
+
+def test_node_ignores_a_late_copy_of_an_older_setpoint():
+    sim, node = _operational_node(arm(), 1)
+    for t, counter, pos in ((0.01, 10, 4.1), (0.02, 11, 4.2), (0.03, 10, 4.0)):  # the last is an old frame
+        sim.receive([encode("TendonSetpoint", 1, position_mm=pos, mode=1, counter=counter)], t)
+    assert node.target_mm == pytest.approx(4.2)
+    assert node.setpoints_seen == 2
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.3, mode=1, counter=(11 + 100) & 0xFF)], 0.04)
+    assert node.target_mm == pytest.approx(4.3)  # counters wrap: 111 is newer than 11
+
+
+def test_an_expired_watchdog_cannot_be_fed_late():
+    sim, node = _operational_node(arm(), 1)
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=1)], 0.004)
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=2)], 0.5)  # 0.1 s watchdog
+    assert node.state == NodeState.FAULT and node.faults & Fault.WATCHDOG
+
+
+def test_status_frames_encode_whatever_the_sensor_says():
+    cfg = arm()
+    session = Session(cfg, SessionOptions())
+    session.sim.inject(PlantFault("sensor_bias", start_s=0.5, node=1, signal="position_mm", value=9000.0))
+    session.sim.inject(PlantFault("sensor_bias", start_s=0.5, node=16, signal="angle_rad", value=30000.0))
+    session.submit([Wait(1.0)])
+    r = run_lockstep(session, 5.0)  # the readings saturate at the frame's range; no exception
+    session.close()
+    assert r["sim_s"] > 1.0 and "internal error" not in str(r["fault"])
+    assert session.controller.nodes[1].status["position_mm"] == pytest.approx(8388.607)
+
+
+def test_config_holds_limits_to_what_the_nodes_accept():
+    d = yaml.safe_load(config_path("gripper.yaml").read_text())
+    d["chains"][0]["tendon_groups"][0]["max_speed_mm_s"] = 80  # 1.5 × 80 = 120 > the node's 100
+    with pytest.raises(ConfigError, match=r"tendon_groups\[0\].max_speed_mm_s: must be in \(0, 66.667\], got 80"):
+        parse_config(d, "robot.yaml")
+    d = yaml.safe_load(config_path("gripper.yaml").read_text())
+    d["chains"][0]["tendon_groups"][0]["released_position_mm"] = -8
+    with pytest.raises(ConfigError, match=r"tendon_groups\[0\].released_position_mm: must be in \[-5, 50\], got -8"):
+        parse_config(d, "robot.yaml")
+
+
+def test_time_delayed_parameter_requests_still_configure():
+    from plc_ctrl.io.faultbus import Delay, by_message
+    from plc_ctrl.sim.scenario import Scenario
+
+    cfg = arm()
+    scenario = Scenario("d", "", 0, (Delay(match=by_message("ParamRequest"), seconds=0.02, direction="tx"),), (), (), ())
+    session = Session(cfg, SessionOptions(scenario=scenario))
+    r = run_lockstep(session, 10.0)
+    session.close()
+    assert r["state"] == "STOPPED", r["fault"]
+    assert r["injected"]["delayed"] == 18  # three limits for each of six nodes, each 20 ms late

@@ -48,7 +48,7 @@ def _strip_date(text: str) -> str:
     return out
 
 
-def _ids_header(db: cantools.database.can.Database) -> str:
+def _ids_header(db: cantools.database.can.Database, dbc_path: Path) -> str:
     major, minor = fp.PROTOCOL_VERSION
     name_w = max(len(camel_to_snake_case(m.name)) for m in db.messages)
     lines = [
@@ -71,7 +71,7 @@ def _ids_header(db: cantools.database.can.Database) -> str:
         f"#define PLC_PROTOCOL_VERSION_MINOR {minor}u",
         "",
         "/* First 8 hex digits of the SHA-256 of plc.dbc (line endings normalised to LF). */",
-        f"#define PLC_DBC_HASH 0x{fp.dbc_hash_u32():08X}u",
+        f"#define PLC_DBC_HASH 0x{int(fp.dbc_hash(dbc_path), 16):08X}u",
         "",
         f"#define PLC_NODE_ID_BITS {fp.NODE_ID_BITS}u",
         f"#define PLC_NODE_ID_MASK 0x{fp.NODE_ID_MASK:02X}u",
@@ -85,10 +85,10 @@ def _ids_header(db: cantools.database.can.Database) -> str:
         "/* Base ids, priority order (1 = highest). */",
     ]
     ordered = sorted(db.messages, key=lambda m: m.frame_id)
-    for prio, m in enumerate(ordered, start=1):
+    for m in ordered:
         macro = camel_to_snake_case(m.name).upper()
         pad = " " * (name_w - len(macro))
-        note = "  /* broadcast */" if fp.is_broadcast(m.name) else ""
+        note = "  /* broadcast */" if m.frame_id & fp.NODE_ID_MASK == 0 and m.frame_id == 0 else ""
         lines.append(f"#define PLC_{macro}_BASE_ID{pad} 0x{m.frame_id:03X}u{note}")
     lines.append("")
     for prio, m in enumerate(ordered, start=1):
@@ -126,7 +126,7 @@ def render(dbc_path: Path = fp.DBC_PATH) -> dict[str, str]:
     return {
         f"{DATABASE_NAME}.h": _strip_date(header),
         f"{DATABASE_NAME}.c": _strip_date(source),
-        IDS_HEADER: _ids_header(db),
+        IDS_HEADER: _ids_header(db, dbc_path),
     }
 
 

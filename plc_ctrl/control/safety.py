@@ -5,10 +5,7 @@ from __future__ import annotations
 from typing import Mapping
 
 from firmware_protocol import ParamId
-from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
-
-# A node's own speed limit sits above the trajectories' so tracking never trips it.
-NODE_SPEED_MARGIN = 1.5
+from plc_ctrl.config import NODE_SPEED_MARGIN, ChainConfig, RobotConfig, TendonGroupConfig
 
 
 def node_limits(cfg: RobotConfig) -> dict[int, list[tuple[ParamId, float]]]:

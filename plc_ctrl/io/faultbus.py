@@ -7,7 +7,8 @@ Faults are small frozen dataclasses:
 
 ==============  =================================================================================
 ``Drop``        the frame is lost
-``Delay``       the frame is held back ``steps`` of this bus's own send (tx) / recv (rx) calls, or
+``Delay``       the frame is held back ``steps`` of this bus's own send (tx) / recv (rx) calls —
+                that is frames, not control ticks: the host sends and drains several per tick — or
                 ``seconds`` of the supplied clock; it is released at the start of the first call
                 at or after that point (``pump()`` releases due tx frames between calls)
 ``Duplicate``   ``copies`` extra copies go out right after the frame

@@ -11,7 +11,9 @@ from __future__ import annotations
 import abc
 
 from firmware_protocol import (
+    NODE_HARD_LIMITS,
     PROTOCOL_VERSION,
+    TENDON_TRAVEL_MM,
     IdentifyReason,
     ParamId,
     ParamOp,
@@ -160,7 +162,11 @@ class SimNode(abc.ABC):
         if mode not in (Mode.HOLD, Mode.POSITION):
             self.latch(Fault.BAD_SETPOINT)
             return False
-        if counter == self._last_setpoint_counter:
+        if (self._last_setpoint_counter is not None
+                and not 1 <= (counter - self._last_setpoint_counter) & 0xFF <= 127):
+            return False  # not newer than the last one: a repeat, or a late copy of an old frame
+        if self._last_setpoint_s is not None and now_s - self._last_setpoint_s > self.watchdog_s + _EPS_S:
+            self.latch(Fault.WATCHDOG)  # it ran out before this one came: too late to feed it
             return False
         self._last_setpoint_counter = counter
         self._last_setpoint_s = now_s
@@ -209,7 +215,7 @@ class TendonNode(SimNode):
     """Position-controlled linear actuator; the plant sets ``tension_n`` from the tendon."""
 
     kind = NodeKind.TENDON
-    HARD_LIMITS = {ParamId.MAX_TENSION: 300.0, ParamId.MAX_SPEED: 100.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
+    HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.TENDON}
 
     def params(self) -> dict[ParamId, float]:
         return {ParamId.MAX_TENSION: self.max_tension_n, ParamId.MAX_SPEED: self.max_speed_mm_s,
@@ -224,7 +230,7 @@ class TendonNode(SimNode):
             super().set_param(pid, value)
 
     def __init__(self, node_id: int, *, position_mm: float, max_speed_mm_s: float, max_tension_n: float,
-                 travel_mm: tuple[float, float] = (-5.0, 50.0), **kw):
+                 travel_mm: tuple[float, float] = TENDON_TRAVEL_MM, **kw):
         super().__init__(node_id, **kw)
         self.position_mm = float(position_mm)
         self.target_mm = float(position_mm)
@@ -266,7 +272,8 @@ class TendonNode(SimNode):
             self.latch(Fault.OVER_TENSION)
 
     def _status_frame(self) -> Frame:
-        return encode("TendonStatus", self.node_id, position_mm=round(self.reading("position_mm", self.position_mm), 3),
+        return encode("TendonStatus", self.node_id,
+                      position_mm=max(-8388.608, min(8388.607, round(self.reading("position_mm", self.position_mm), 3))),
                       velocity_mm_s=max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
                       tension_n=max(0.0, min(655.35, round(self.reading("tension_n", self.tension_n), 2))),
                       counter=self._status_counter)
@@ -276,8 +283,7 @@ class ShaftNode(SimNode):
     """Rotary motor at the chain's base; the plant decides whether the shaft can turn."""
 
     kind = NodeKind.SHAFT
-    # what ShaftStatus can carry: velocity ±20.47 rad/s, torque ±2047 N·mm
-    HARD_LIMITS = {ParamId.MAX_SPEED: 20.0, ParamId.TORQUE_LIMIT: 2000.0, ParamId.WATCHDOG_TIMEOUT: 10.0}
+    HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.SHAFT}
 
     def params(self) -> dict[ParamId, float]:
         return {ParamId.MAX_SPEED: self.max_speed_rad_s, ParamId.TORQUE_LIMIT: self.torque_limit_nmm,
@@ -333,7 +339,8 @@ class ShaftNode(SimNode):
         return max(-lim, min(lim, self.target_rad - self.angle_rad))
 
     def _status_frame(self) -> Frame:
-        return encode("ShaftStatus", self.node_id, angle_rad=round(self.reading("angle_rad", self.angle_rad), 5),
+        return encode("ShaftStatus", self.node_id,
+                      angle_rad=max(-21474.83648, min(21474.83647, round(self.reading("angle_rad", self.angle_rad), 5))),
                       velocity_rad_s=max(-20.48, min(20.47, round(self.velocity_rad_s, 2))),
                       torque_nmm=max(-2048, min(2047, round(self.reading("torque_nmm", self.torque_nmm)))),
                       counter=self._status_counter)

@@ -5,7 +5,8 @@ description: a 2 kg bottle in the right finger, and the rear tendon node drops o
 seed: 7
 duration_s: 4.0   # with --run: keep the robot up at least this long (default: until the task ends)
 bus:      # faults on the host's bus (plc_ctrl/io/faultbus.py): drop, delay, duplicate,
-          # reorder, corrupt, silence, bus_off
+          # reorder, corrupt, silence, bus_off. A delay is in seconds (of the sim clock) or in
+          # steps: frames through the host's bus, not ticks
   - {kind: silence, node: 1, start_s: 1.0, end_s: 1.2}
 plant:    # plant and sensor faults (plc_ctrl/sim/faults.py)
   - {kind: tendon_snap, group: j3, start_s: 2.0}
