@@ -455,6 +455,12 @@ def _read_chain(r: _Reader) -> ChainConfig:
     teeth = {u.teeth for u in units}
     if len(teeth) != 1:
         r.fail(f"all units of a chain must have the same number of teeth, got {sorted(teeth)}", "units")
+    for key in ("spine_outer_diameter_mm", "spine_inner_diameter_mm", "youngs_modulus_mpa", "tendon_radius_mm",
+                "fulcrum_height_mm"):
+        values = sorted({getattr(u, key) for u in units})
+        if len(values) != 1:  # the stiffness model takes one value per chain: say so, do not average
+            r.fail(f"{key} must be the same for every unit of a chain (set it in unit_defaults), "
+                   f"got {', '.join(_fmt(v) for v in values)}", "units")
     n = len(units)
     tool = r.sequence("tool_mm", [0.0, 0.0, 0.0])
     if len(tool) != 3 or any(isinstance(t, bool) or not isinstance(t, (int, float)) for t in tool):

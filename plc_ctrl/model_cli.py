@@ -37,6 +37,9 @@ def _deg_out(q_rad):
     return _round(d + 0.0, 9)
 
 
+MAX_TARGET_MM = 1e6  # beyond this, float rounding swamps the 1e-6 mm tie tolerance
+
+
 def _finite(values, what):
     a = np.asarray(values, float)
     if not np.all(np.isfinite(a)):
@@ -72,10 +75,12 @@ def _emit(args, payload, human):
 
 
 def _load(args, load_chain):
+    from plc_ctrl.config import ConfigError
+
     try:
         geom = load_chain(args.config, args.chain)
-    except CliError:
-        raise
+    except (CliError, ConfigError):
+        raise  # a ConfigError already names the file
     except (OSError, ValueError, KeyError, LookupError) as e:
         raise CliError(f"{args.config}: {e}") from None
     if geom is None:
@@ -90,8 +95,12 @@ def _wrap(handler, load_chain, name):
         except CliError as e:
             print(f"plc {name}: {e}", file=sys.stderr)
             return 2
-        except ValueError as e:  # model-level validation of user input
+        except ValueError as e:  # model-level validation of user input (ConfigError included)
             print(f"plc {name}: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:  # --cache or --plot: a path we cannot write or read
+            given = [f"--{k} {getattr(args, k)}" for k in ("cache", "plot") if getattr(args, k, None)]
+            print(f"plc {name}: {' / '.join(given) or e.filename}: {e.strerror or e}", file=sys.stderr)
             return 2
         except _MissingExtra as e:
             print(f"plc {name}: {e}", file=sys.stderr)
@@ -142,6 +151,9 @@ def _ik(args, geom):
     from .model.workspace import load_or_build_workspace
 
     target = _finite(args.target_mm, "--target-mm")
+    if np.linalg.norm(target) > MAX_TARGET_MM:
+        raise CliError(f"--target-mm: {list(args.target_mm)} is more than {MAX_TARGET_MM:g} mm from the base; "
+                       f"no PLC chain reaches that far")
     ref = _angles(args.reference_deg, geom, "--reference-deg")
     if ref is None and not geom.individually_controllable.all():
         raise CliError(

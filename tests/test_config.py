@@ -190,3 +190,10 @@ def test_shipped_configs_run_at_250_hz_or_more(name):
     assert cfg.control_rate_hz >= 250
     if cfg.name == "pipe_robot":
         assert cfg.control_rate_hz >= 500
+
+
+def test_material_must_be_uniform_along_a_chain():
+    d = base()
+    d["chains"][0]["units"][1] = {"youngs_modulus_mpa": 1000}
+    assert error_of(d) == ("robot.yaml: chains[0].units: youngs_modulus_mpa must be the same for every unit of "
+                           "a chain (set it in unit_defaults), got 100, 1000")

@@ -60,6 +60,8 @@ __all__ = [
 COSTS = ("reference", "moves", "stiffness")
 AUTO_ENUMERATION_LIMIT = 2_000_000  # N^n above this: meet in the middle
 DEFAULT_TOL_MM = 1e-6
+TIE_CHUNK = 200_000  # candidates tie-broken at a time (degenerate chains tie by the million)
+MAX_TIED_CONFIGURATIONS = 5_000_000
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ class IKResult:
     error_mm: float  # distance target -> tip
     method: str
     solutions: int  # configurations within tol of the best distance
-    candidates_q_rad: np.ndarray = field(repr=False, default=None)  # (k, n)
+    candidates_q_rad: np.ndarray = field(repr=False, default=None)  # (k, n); None past MAX_CANDIDATES
 
 
 # --------------------------------------------------------------------------- costs
@@ -114,6 +116,10 @@ def select_configuration(
         keys = (-np.round(k, 9), dist)
     else:
         raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
+    # exact ties go to the lowest configuration (lexicographic in the joint angles, joint 1
+    # first), so every method returns the same configuration for the same input
+    wrapped = np.round(np.mod(q, 2.0 * math.pi), 9)
+    keys = keys + tuple(wrapped[:, j] for j in range(q.shape[1]))
     # np.lexsort: last key is primary
     order = np.lexsort(tuple(reversed(keys)))
     return int(order[0])
@@ -205,23 +211,45 @@ class MitmSolver:
         r = best + slack
         sel = cand[d_c <= r]
         hits = self.distal.tree.query_ball_point(local[sel], r)
-        prox_rows, dist_cfgs = [], []
-        for s, h in zip(sel, hits):  # few proximal configurations tie
-            cfg = self.distal.configs_of_unique(np.asarray(h, dtype=np.int64))
-            prox_rows.append(np.full(len(cfg), s))
-            dist_cfgs.append(cfg)
-        prox_rows = np.concatenate(prox_rows)
-        dist_cfgs = np.concatenate(dist_cfgs)
-        q_c = np.concatenate([self.prox_q[prox_rows], self.distal.q_rad(dist_cfgs)], axis=1)
-        # exact distances of the candidates (drops those only within the quantum slack)
-        tips = self._tips(prox_rows, dist_cfgs)
-        err = np.linalg.norm(tips - t, axis=1)
-        keep = err <= err.min() + tol_mm
-        q_c, tips, err = q_c[keep], tips[keep], err[keep]
-        i = select_configuration(q_c, reference_q_rad, cost, teeth=teeth,
+        # every (proximal row, distal unique point) pair, then every configuration at each point
+        sizes = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+        uniq = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]) if len(hits) else np.empty(0, np.int64)
+        rows_of_uniq = np.repeat(sel, sizes)
+        per_uniq = self.distal.starts[uniq + 1] - self.distal.starts[uniq]
+        if per_uniq.sum() > MAX_TIED_CONFIGURATIONS:
+            raise ValueError(f"{int(per_uniq.sum())} configurations reach the nearest point: a degenerate chain "
+                             f"(straight units?) — tie-breaking stops at {MAX_TIED_CONFIGURATIONS}")
+        # tie-break chunk by chunk: exact (a total order), and bounded in memory when a
+        # degenerate chain (straight units) puts millions of configurations at one point
+        bounds = np.searchsorted(np.cumsum(per_uniq), np.arange(TIE_CHUNK, per_uniq.sum() + TIE_CHUNK, TIE_CHUNK))
+        winners_q, winners_tip, winners_err, kept, all_q = [], [], [], 0, []
+        lo = 0
+        for hi in np.unique(np.minimum(bounds + 1, len(uniq))):  # loop over chunks, not configurations
+            if hi <= lo:
+                continue
+            u, rows, cnt = uniq[lo:hi], rows_of_uniq[lo:hi], per_uniq[lo:hi]
+            lo = hi
+            dist_cfgs = self.distal.configs_of_unique(u)
+            prox_rows = np.repeat(rows, cnt)
+            tips = self._tips(prox_rows, dist_cfgs)
+            err = np.linalg.norm(tips - t, axis=1)
+            keep = err <= best + tol_mm  # exact distances: drop those only within the quantum slack
+            if not keep.any():
+                continue
+            q_c = np.concatenate([self.prox_q[prox_rows[keep]], self.distal.q_rad(dist_cfgs[keep])], axis=1)
+            i = select_configuration(q_c, reference_q_rad, cost, teeth=teeth,
+                                     stiffness_fn=stiffness_fn, direction=direction)
+            winners_q.append(q_c[i])
+            winners_tip.append(tips[keep][i])
+            winners_err.append(err[keep][i])
+            kept += int(keep.sum())
+            if kept <= TIE_CHUNK:
+                all_q.append(q_c)
+        wq = np.stack(winners_q)
+        i = select_configuration(wq, reference_q_rad, cost, teeth=teeth,
                                  stiffness_fn=stiffness_fn, direction=direction)
-        return IKResult(q_rad=q_c[i], position_mm=tips[i], error_mm=float(err[i]), method="mitm",
-                        solutions=int(len(q_c)), candidates_q_rad=q_c)
+        return IKResult(q_rad=wq[i], position_mm=winners_tip[i], error_mm=float(winners_err[i]), method="mitm",
+                        solutions=kept, candidates_q_rad=np.concatenate(all_q) if kept <= TIE_CHUNK else None)
 
     def _tips(self, prox_rows, dist_cfgs):
         pd = self.distal.positions_mm[dist_cfgs]

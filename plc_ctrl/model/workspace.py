@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import os
 import tempfile
+import zipfile
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -333,8 +334,8 @@ def load_workspace(path, expected_key: str | None = None) -> Workspace | None:
                 order=z["order"], starts=z["starts"], inverse=z["inverse"],
                 tree=cKDTree(unique), key=key,
             )
-    except (OSError, KeyError, ValueError):
-        return None
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None  # unreadable, truncated or stale: the caller rebuilds it
 
 
 def load_or_build_workspace(
