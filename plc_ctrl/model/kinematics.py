@@ -137,6 +137,16 @@ def _per_unit(value, n: int, name: str) -> np.ndarray:
     return arr
 
 
+def _chain_inputs(q_rad, length_mm, beta_rad):
+    """(M, n) angles, whether one configuration was given, and per-unit lengths and bends."""
+    q = np.asarray(q_rad, dtype=float)
+    q2 = np.atleast_2d(q)
+    if q2.ndim != 2:
+        raise ValueError(f"q_rad: expected shape (M, n) or (n,), got {q.shape}")
+    n = q2.shape[1]
+    return q2, q.ndim == 1, _per_unit(length_mm, n, "length_mm"), _per_unit(beta_rad, n, "beta_rad")
+
+
 def chain_frames(q_rad, length_mm, beta_rad):
     """All intermediate frames of a chain.
 
@@ -144,14 +154,8 @@ def chain_frames(q_rad, length_mm, beta_rad):
     (M, n+1, 3) (or without the M axis): index 0 is the base frame, index i the exit frame of
     unit i.  Frame i-1's z axis is the joint axis ``v_i`` of unit i (paper eq. 12).
     """
-    q = np.asarray(q_rad, dtype=float)
-    single = q.ndim == 1
-    q2 = np.atleast_2d(q)
-    if q2.ndim != 2:
-        raise ValueError(f"q_rad: expected shape (M, n) or (n,), got {q.shape}")
+    q2, single, L, b = _chain_inputs(q_rad, length_mm, beta_rad)
     M, n = q2.shape
-    L = _per_unit(length_mm, n, "length_mm")
-    b = _per_unit(beta_rad, n, "beta_rad")
     Rs = np.empty((M, n + 1, 3, 3))
     ps = np.empty((M, n + 1, 3))
     Rs[:, 0] = np.eye(3)
@@ -172,14 +176,8 @@ def chain_fk(q_rad, length_mm, beta_rad, tool_mm=None):
     length n.  ``tool_mm``: tool point in the end frame; when given, ``p`` is the tool tip.
     Returns ``(R (M,3,3), p (M,3))`` or ``((3,3), (3,))`` for a single configuration.
     """
-    q = np.asarray(q_rad, dtype=float)
-    single = q.ndim == 1
-    q2 = np.atleast_2d(q)
-    if q2.ndim != 2:
-        raise ValueError(f"q_rad: expected shape (M, n) or (n,), got {q.shape}")
+    q2, single, L, b = _chain_inputs(q_rad, length_mm, beta_rad)
     M, n = q2.shape
-    L = _per_unit(length_mm, n, "length_mm")
-    b = _per_unit(beta_rad, n, "beta_rad")
     R = np.broadcast_to(np.eye(3), (M, 3, 3)).copy()
     p = np.zeros((M, 3))
     for j in range(n):
