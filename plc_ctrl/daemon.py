@@ -200,7 +200,12 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
         return EXIT_USAGE
     except Exception as e:  # the bus could not be opened, etc.
-        print(f"plcd: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
+        hint = ""
+        if args.interface == "socketcan":
+            hint = (f" (is {args.channel} there and up? ip link set {args.channel} up type can "
+                    f"bitrate {cfg.bus.bitrate})")
+        where = f"{args.interface} channel {args.channel}: " if args.interface else ""
+        print(f"plcd: cannot start: {where}{type(e).__name__}: {e}{hint}", file=sys.stderr)
         log.close()
         return EXIT_FAULT
     try:

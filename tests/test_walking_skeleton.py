@@ -236,3 +236,10 @@ def test_determinism_with_seeded_bus_faults_same_frames_and_same_event_log():
     assert f1 == f2
     assert e1 == e2
     assert any(e["event"] == "joint_locked" for e in e1)
+
+
+def test_hardware_bus_that_cannot_open_is_a_clear_error(capsys):
+    rc = daemon.main(["--config", str(config_path("five_unit_arm.yaml")), "--interface", "nosuch", "--channel", "x"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert err.startswith("plcd: cannot start: nosuch channel x: ") and "Traceback" not in err
