@@ -149,6 +149,8 @@ class SafetyConfig:
     lock_timeout_s: float
     rotate_timeout_s: float
     free_tension_n: float  # below this measured tension a tendon counts as released
+    stop_timeout_s: float = 1.0  # at stop, how long to wait for every node to report PRE_OPERATIONAL
+    journal_timeout_s: float = 2.0  # how long a move waits for its in_motion record to be on disk
 
 
 @dataclass(frozen=True)
@@ -518,6 +520,8 @@ def _read_safety(r: _Reader) -> SafetyConfig:
         lock_timeout_s=r.number("lock_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
         rotate_timeout_s=r.number("rotate_timeout_s", 10.0, lo=0, lo_open=True, hi=600),
         free_tension_n=r.number("free_tension_n", 0.5, lo=0, lo_open=True),
+        stop_timeout_s=r.number("stop_timeout_s", 1.0, lo=0, lo_open=True, hi=60),
+        journal_timeout_s=r.number("journal_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
     )
     r.finish()
     return s

@@ -17,9 +17,10 @@ import numpy as np
 from firmware_protocol import Frame
 from plc_ctrl.config import RobotConfig
 from plc_ctrl.control.controller import Controller, Goal
+from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.io.bus import BusPort, new_virtual_channel, open_bus
 from plc_ctrl.io.eventlog import EventLog
-from plc_ctrl.io.journal import JournalState, JournalWriter, read_journal
+from plc_ctrl.io.journal import JOURNAL_NAME, JournalState, JournalWriter, check_fits, read_journal
 from plc_ctrl.sim import SimRobot
 
 TickHook = Callable[["Session", float, list[Frame]], None]
@@ -46,20 +47,20 @@ class Session:
         self.hooks: list[TickHook] = []
         self.now_s = 0.0
         self.notes: list[str] = []
-        q0 = {c.name: list(c.initial_q_rad) for c in cfg.chains}
-        self.journal = None
+        self.journal: JournalWriter | None = None
+        self.synchronous_journal = False  # lockstep: every record is on disk before the next tick
+        estimate = Estimate(cfg)
         if opts.state_dir is not None:
             j = read_journal(opts.state_dir)
-            if j is not None and j.robot == cfg.name:
-                for chain, qd in j.q_deg.items():
-                    if chain in q0 and len(qd) == len(q0[chain]):
-                        q0[chain] = [math.radians(x) for x in qd]
-                if j.in_motion:
-                    self.notes.append(f"journal shows a move that did not finish: {j.in_motion}; "
-                                      f"the estimate of that joint is uncertain until verified")
+            if j is not None:
+                check_fits(j, cfg.name, {c.name: c.n_joints for c in cfg.chains}, opts.state_dir / JOURNAL_NAME)
+                self._adopt_journal(j, estimate)
             self.journal = JournalWriter(opts.state_dir)
-        self._in_motion: dict[str, Any] | None = None
-        self.controller = Controller(cfg, q0, clear_node_faults_at_start=opts.clear_node_faults_at_start)
+        q0 = estimate.q_rad
+        self.controller = Controller(cfg, estimate=estimate, clear_node_faults_at_start=opts.clear_node_faults_at_start,
+                                     journal_required=self.journal is not None)
+        if self.journal is not None:
+            self.controller.journal("session start")  # what this session starts from, doubts included
 
         channel = opts.channel or new_virtual_channel()
         self.sim: SimRobot | None = None
@@ -86,6 +87,19 @@ class Session:
         for n in self.notes:
             self._log({"t": 0.0, "event": "journal_warning", "level": "warning", "message": n})
 
+    def _adopt_journal(self, j: JournalState, estimate: Estimate) -> None:
+        """Start from the journal: its angles, its doubts, and doubt for any move it shows begun."""
+        for chain, qd in j.q_deg.items():
+            estimate.q_rad[chain] = [math.radians(x) for x in qd]
+        for chain, joints in j.uncertain.items():
+            for joint, d in joints.items():
+                estimate.doubt(chain, [joint], d["reason"], 0.0)
+        for chain, joints in j.in_motion.items():
+            estimate.in_motion.update((chain, joint) for joint in joints)
+            estimate.doubt(chain, joints, "restart: the journal shows a move of this joint that was not verified", 0.0)
+            self.notes.append(f"journal shows a move that did not finish: chain {chain!r} joint(s) {joints}; "
+                              f"the estimate of those joints is uncertain until verified (set_estimate or locate)")
+
     def submit(self, goals: list[Goal]) -> None:
         self.controller.submit(goals)
 
@@ -97,8 +111,11 @@ class Session:
             self.sim.receive(self.sim_port.recv_all(), now_s)
             self.sim_port.send(self.sim.step(now_s))
         frames_in = self.host_port.recv_all()
+        if self.journal is not None:
+            self.controller.ack_journal(self.journal.durable_seq, self.journal.errors[-1] if self.journal.errors else None)
         frames_out = self.controller.step(now_s, frames_in)
         self.host_port.send(frames_out)
+        self._write_journal()
         events = self.controller.drain_events()
         if events:
             self._handle_events(events)
@@ -108,17 +125,17 @@ class Session:
 
     def _handle_events(self, events: list[dict[str, Any]]) -> None:
         for e in events:
-            if e["event"] == "joint_release":
-                self._in_motion = {"chain": e["chain"], "joint": e["joint"]}
-                self._journal(e["t"])
-            elif e["event"] == "committed":
-                self._in_motion = None
-                self._journal(e["t"])
             self._log(e)
 
-    def _journal(self, t: float) -> None:
-        if self.journal is not None:
-            self.journal.put(JournalState(self.cfg.name, self.controller.q_deg(), self._in_motion, t))
+    def _write_journal(self) -> None:
+        records = self.controller.drain_journal()
+        if self.journal is None or not records:
+            return
+        for seq, body in records:
+            self.journal.put(seq, body)
+        if self.synchronous_journal:
+            self.journal.flush()
+            self.controller.ack_journal(self.journal.durable_seq, self.journal.errors[-1] if self.journal.errors else None)
 
     def _log(self, e: dict[str, Any]) -> None:
         if self.log is not None:
@@ -137,6 +154,7 @@ class Session:
 
         c = self.controller
         est = c.q_deg()
+        uncertain, reasons = c.estimate.uncertain_report()
         out: dict[str, Any] = {
             "robot": self.cfg.name,
             "state": c.state,
@@ -149,6 +167,10 @@ class Session:
             "tip_mm": {},
             "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
             "robot_states": list(c.robot.history),
+            "uncertain_joints": uncertain,
+            "uncertain_reasons": reasons,
+            "tension_n": self._tensions_by_chain(),
+            "goals": list(c.goal_records),
             "all_locked": c.all_locked(),
             "ticks": c.stats["ticks"],
             "stats": dict(c.stats),
@@ -178,12 +200,22 @@ class Session:
             out["q_deg_true"] = self.sim.q_deg()[name] if self.sim else None
             out["tip_mm"] = out["tip_mm"][name]
             out["joint_states"] = out["joint_states"][name]
+            out["uncertain_joints"] = uncertain[name]
+            out["uncertain_reasons"] = reasons[name]
         return out
+
+    def _tensions_by_chain(self) -> dict[str, Any]:
+        """Last measured tension per group: keyed by group, or by chain then group when several."""
+        t = self.controller.tension_report()
+        if len(self.cfg.chains) == 1:
+            return t
+        return {c.name: {g.name: t[g.name] for g in c.groups} for c in self.cfg.chains}
 
 
 def run_lockstep(session: Session, max_sim_s: float = 600.0) -> dict[str, Any]:
     """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time."""
     c = session.controller
+    session.synchronous_journal = True
     period = session.cfg.period_s
     min_s = session.opts.scenario.duration_s if session.opts.scenario is not None else 0.0
     k = 0

@@ -11,7 +11,7 @@ from firmware_protocol import Fault, Frame, Mode, NodeState, decode
 from plc_ctrl.config import load_config
 from plc_ctrl.control.controller import MoveJoint
 from plc_ctrl.io.bus import new_virtual_channel
-from plc_ctrl.io.journal import JournalState, read_journal, write_journal
+from plc_ctrl.io.journal import read_journal, write_journal_body
 from plc_ctrl.runtime import Session, SessionOptions
 
 from .conftest import InvariantChecker, assert_angles_equal, config_path, lockstep
@@ -149,27 +149,31 @@ def test_estop_is_one_broadcast_frame_and_every_node_latches():
 
 def test_journal_in_motion_is_reported_at_start(tmp_path):
     cfg = arm()
-    write_journal(tmp_path, JournalState("five_unit_arm", {"arm": [36, 0, 0, 0, 0]}, {"chain": "arm", "joint": 2}, 1.0))
+    write_journal_body(tmp_path, {"robot": "five_unit_arm", "q_deg": {"arm": [36, 0, 0, 0, 0]},
+                                  "in_motion": {"chain": "arm", "joint": 2}, "t": 1.0})  # the first format
     r, session, _ = lockstep(cfg, [], state_dir=tmp_path)
     assert any("did not finish" in n for n in r["notes"])
     # the estimate starts from the journal, and the simulated robot is where it was left
     assert_angles_equal(r["q_deg_estimated"], [36, 0, 0, 0, 0])
     assert_angles_equal(r["q_deg_true"], [36, 0, 0, 0, 0])
+    # the joint that was moving is uncertain, and stays so in the journal
+    assert r["uncertain_joints"] == [2] and "restart" in r["uncertain_reasons"]["2"]
+    final = read_journal(tmp_path)
+    assert list(final.uncertain["arm"]) == [2]
 
 
 def test_journal_is_marked_in_motion_during_a_move(tmp_path):
+    """The move is on disk as in_motion before its tendon lets go, and cleared when verified."""
     cfg = arm()
     seen = []
 
     def watch(session, now_s, frames_out):
-        if session.controller.joints[("arm", 1)].state == "ROTATING" and not seen:
-            session.journal.close()  # flush what is queued, then read it back
-            seen.append(read_journal(tmp_path))
-            from plc_ctrl.io.journal import JournalWriter
-            session.journal = JournalWriter(tmp_path)
+        if session.controller.joints[("arm", 1)].state == "LOOSENING" and not seen:
+            seen.append(read_journal(tmp_path))  # lockstep: every record is durable before the next tick
 
-    lockstep(cfg, [MoveJoint("arm", 1, math.radians(36))], hooks=[watch], state_dir=tmp_path)
-    assert seen and seen[0].in_motion == {"chain": "arm", "joint": 1}
+    r, _, _ = lockstep(cfg, [MoveJoint("arm", 1, math.radians(36))], hooks=[watch], state_dir=tmp_path)
+    assert r["state"] == "STOPPED" and r["goals_done"] == 1
+    assert seen and seen[0].in_motion == {"arm": [1]}
     final = read_journal(tmp_path)
-    assert final.in_motion is None
+    assert final.in_motion == {} and final.uncertain == {}
     assert_angles_equal(final.q_deg["arm"], [36, 0, 0, 0, 0])

@@ -92,10 +92,14 @@ def test_stop_ends_a_wait_at_once():
     for k in range(200):
         session.tick(k * cfg.period_s)
     c.request_stop()
-    for j in range(10):
-        session.tick((k + 1 + j) * cfg.period_s)
+    session.tick((k + 1) * cfg.period_s)
+    assert c.goals_aborted == 1 and c.top_state in ("IDLE", "STOPPING")  # the wait ended at once
+    # then the nodes are disabled, and the stop ends when every heartbeat says PRE_OPERATIONAL
+    for j in range(2, 60):
+        session.tick((k + j) * cfg.period_s)
     session.close()
     assert c.state == "STOPPED" and c.goals_aborted == 1
+    assert all(n.state.name == "PRE_OPERATIONAL" for n in c.nodes.values())
 
 
 def test_heartbeat_with_an_unknown_state_does_not_keep_a_node_alive():

@@ -44,7 +44,7 @@ def test_demo_end_to_end_json(capsys, tmp_path):
     assert rotations == [36.0, 72.0, -72.0, 144.0]  # 288° goes the short way, as -72°
     journal = json.loads((tmp_path / "journal.json").read_text())
     assert_angles_equal(journal["q_deg"]["arm"], TARGET_DEG)
-    assert journal["in_motion"] is None
+    assert journal["in_motion"] == {} and journal["uncertain"] == {}
 
 
 def test_demo_tip_matches_forward_kinematics():

@@ -1,17 +1,25 @@
-"""State machines (transitions, synchronous core Machine).
+"""The two state machines the controller runs (transitions), defined once for the core and for
+``plc diagram``.
 
-Joint level: one Machine drives every joint model (~7 µs a trigger), each joint
-LOCKED → LOOSENING → FREE → ROTATING → LOCKING → LOCKED. A tendon group moves all its joints
-together, so the controller triggers every joint of the group at once.
+Robot level — a ``HierarchicalMachine``: CONNECTING (heartbeats, Identify) → CONFIGURING
+(limits written and read back) → ENABLING → PREPARING (every tendon locked) → IDLE ⇄ EXECUTING →
+STOPPING → STOPPED; any state → FAULT (latched); FAULT → CONNECTING only by an explicit clear.
+EXECUTING holds the running goal as a child state, one per goal kind, and a joint move's phases
+as grandchildren: ``EXECUTING_RECONFIGURE_RELEASE``, ``…_ROTATE``, ``…_LOCK``, ``…_VERIFY``
+(transitions' default separator ``_``). A trigger costs ~100 µs here, so the controller fires one
+only when the robot changes phase, never on a quiet tick.
 
-Robot level: CONNECTING → CONFIGURING (limits written to the nodes and read back) → ENABLING →
-PREPARING → IDLE ⇄ EXECUTING, STOPPING → STOPPED; any state
-→ FAULT (latched), FAULT → CONNECTING only by an explicit clear (the handshake again).
+Joint level — one synchronous ``Machine`` over every joint model (a few µs a trigger): LOCKED →
+LOOSENING → FREE → ROTATING → LOCKING → LOCKED. A tendon group frees and locks all its joints
+together, so the controller triggers every joint of the group.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from transitions import Machine
+from transitions.extensions import HierarchicalMachine
 
 JOINT_STATES = ["LOCKED", "LOOSENING", "FREE", "ROTATING", "LOCKING"]
 JOINT_TRANSITIONS = [
@@ -24,20 +32,67 @@ JOINT_TRANSITIONS = [
     {"trigger": "found_free", "source": "LOCKED", "dest": "FREE"},
 ]
 
-ROBOT_STATES = ["CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE", "EXECUTING", "STOPPING", "STOPPED", "FAULT"]
-ROBOT_TRANSITIONS = [
-    {"trigger": "connected", "source": "CONNECTING", "dest": "CONFIGURING"},
-    {"trigger": "configured", "source": "CONFIGURING", "dest": "ENABLING"},
-    {"trigger": "enabled", "source": "ENABLING", "dest": "PREPARING"},
-    {"trigger": "prepared", "source": "PREPARING", "dest": "IDLE"},
-    {"trigger": "start", "source": "IDLE", "dest": "EXECUTING"},
-    {"trigger": "finish", "source": "EXECUTING", "dest": "IDLE"},
-    {"trigger": "stop", "source": ["IDLE", "EXECUTING", "PREPARING", "CONNECTING", "CONFIGURING", "ENABLING"],
-     "dest": "STOPPING"},
-    {"trigger": "stopped", "source": "STOPPING", "dest": "STOPPED"},
-    {"trigger": "fault", "source": "*", "dest": "FAULT"},
-    {"trigger": "clear", "source": "FAULT", "dest": "CONNECTING"},  # the full handshake again
-]
+# the phases of one joint move, as children of the goal kinds that move joints
+MOVE_PHASES = ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
+# EXECUTING's children, one per goal kind, with their phases (a kind without phases is a leaf).
+# A state name cannot hold the separator, so each is one word: reconfigure and move_joint →
+# RECONFIGURE (absolute targets), rotate_joint → TURN (a relative turn, allowed on an uncertain
+# joint), stiffness → STIFFNESS, wait → WAIT, set_estimate → ESTIMATE, locate → LOCATE.
+GOAL_STATES: dict[str, list[str]] = {
+    "RECONFIGURE": MOVE_PHASES,
+    "TURN": MOVE_PHASES,
+    "STIFFNESS": [],
+    "WAIT": [],
+    "ESTIMATE": [],
+    "LOCATE": [],
+}
+TOP_STATES = ["CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE", "EXECUTING", "STOPPING", "STOPPED",
+              "FAULT"]
+
+
+def robot_states() -> list[Any]:
+    states: list[Any] = []
+    for s in TOP_STATES:
+        if s != "EXECUTING":
+            states.append(s)
+            continue
+        children = [{"name": k, "children": list(p)} if p else k for k, p in GOAL_STATES.items()]
+        states.append({"name": "EXECUTING", "children": children})
+    return states
+
+
+def begin_trigger(kind: str) -> str:
+    """The trigger that starts a goal of ``kind`` (a child of EXECUTING)."""
+    return f"begin_{kind.lower()}"
+
+
+def phase_trigger(kind: str, phase: str) -> str:
+    """The trigger that moves a joint-moving goal of ``kind`` into ``phase``."""
+    return f"{kind.lower()}_{phase.lower()}"
+
+
+def robot_transitions() -> list[dict[str, Any]]:
+    t: list[dict[str, Any]] = [
+        {"trigger": "connected", "source": "CONNECTING", "dest": "CONFIGURING"},
+        {"trigger": "configured", "source": "CONFIGURING", "dest": "ENABLING"},
+        {"trigger": "enabled", "source": "ENABLING", "dest": "PREPARING"},
+        {"trigger": "prepared", "source": "PREPARING", "dest": "IDLE"},
+    ]
+    for kind, phases in GOAL_STATES.items():
+        # a goal starts from IDLE, or straight after the previous one (EXECUTING: any child)
+        t.append({"trigger": begin_trigger(kind), "source": ["IDLE", "EXECUTING"], "dest": f"EXECUTING_{kind}"})
+        for phase in phases:
+            t.append({"trigger": phase_trigger(kind, phase), "source": f"EXECUTING_{kind}",
+                      "dest": f"EXECUTING_{kind}_{phase}"})
+    t += [
+        {"trigger": "finish", "source": "EXECUTING", "dest": "IDLE"},
+        {"trigger": "stop", "source": ["IDLE", "PREPARING", "CONNECTING", "CONFIGURING", "ENABLING"],
+         "dest": "STOPPING"},
+        {"trigger": "stopped", "source": "STOPPING", "dest": "STOPPED"},
+        {"trigger": "fault", "source": [s for s in TOP_STATES if s != "FAULT"], "dest": "FAULT"},
+        {"trigger": "clear", "source": "FAULT", "dest": "CONNECTING"},  # the full handshake again
+    ]
+    return t
 
 
 class JointModel:
@@ -53,18 +108,26 @@ class JointModel:
 
 
 class RobotModel:
+    """The robot's state (a leaf name such as ``EXECUTING_RECONFIGURE_ROTATE``), with every state
+    entered, in order."""
+
     def __init__(self) -> None:
         self.history: list[str] = ["CONNECTING"]
 
     def record_state(self) -> None:
         self.history.append(self.state)  # type: ignore[attr-defined]
 
+    @property
+    def top(self) -> str:
+        """The top-level state: EXECUTING for any of its children."""
+        return self.state.split("_", 1)[0]  # type: ignore[attr-defined]
 
-def make_joint_machine(joints: list[JointModel]) -> Machine:
-    return Machine(model=joints, states=JOINT_STATES, transitions=JOINT_TRANSITIONS, initial="LOCKED",
-                   after_state_change="record_state", auto_transitions=False)
+
+def make_joint_machine(joints: list[JointModel], machine_class: type = Machine, **kw: Any) -> Machine:
+    return machine_class(model=joints, states=JOINT_STATES, transitions=JOINT_TRANSITIONS, initial="LOCKED",
+                         after_state_change="record_state", auto_transitions=False, **kw)
 
 
-def make_robot_machine(robot: RobotModel) -> Machine:
-    return Machine(model=robot, states=ROBOT_STATES, transitions=ROBOT_TRANSITIONS, initial="CONNECTING",
-                   after_state_change="record_state", auto_transitions=False)
+def make_robot_machine(robot: RobotModel, machine_class: type = HierarchicalMachine, **kw: Any) -> Machine:
+    return machine_class(model=robot, states=robot_states(), transitions=robot_transitions(), initial="CONNECTING",
+                         after_state_change="record_state", auto_transitions=False, **kw)

@@ -1,15 +1,24 @@
-"""The joint-angle estimate on disk (DESIGN.md invariant 7).
+"""The joint-angle estimate on disk (invariant 7).
 
 There are no joint encoders: the estimate is dead reckoning, so it is journaled atomically
-(write a temp file, fsync, rename) after every committed step, and marked ``in_motion`` while a
-joint is released. A journal found ``in_motion`` at start means the daemon died mid-move.
+(write a temp file, fsync it, rename, fsync the directory) after every committed step, with
+every joint known or uncertain (and why), and the joints whose move has begun listed
+``in_motion``. The controller journals a move as ``in_motion`` and waits until that write is
+durable before it releases the tendon, so a crash or power cut never leaves a journal older than
+the robot without saying so: at start, a journal that lists a joint ``in_motion`` makes that
+joint uncertain.
+
+A journal written for another robot, or for another number of joints, is refused (and left
+where it is): it would silently replace the estimate with someone else's.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+import queue
+import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,20 +33,49 @@ class JournalError(ValueError):
 class JournalState:
     robot: str
     q_deg: dict[str, list[float]]
-    in_motion: dict[str, Any] | None  # {"chain", "joint"} of the move that did not finish
-    t: float
+    uncertain: dict[str, dict[int, dict[str, Any]]] = field(default_factory=dict)  # chain → joint → reason, t
+    in_motion: dict[str, list[int]] = field(default_factory=dict)  # chain → joints whose move began
+    t: float = 0.0
+    joints: dict[str, int] | None = None  # chain → joint count, when the journal says
 
 
-def write_journal(state_dir: Path, state: JournalState) -> None:
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_journal_body(state_dir: Path, body: dict[str, Any]) -> None:
     state_dir.mkdir(parents=True, exist_ok=True)
     final = state_dir / JOURNAL_NAME
     tmp = state_dir / (JOURNAL_NAME + ".tmp")
-    body = {"robot": state.robot, "q_deg": state.q_deg, "in_motion": state.in_motion, "t": state.t}
     with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(body, f)
+        json.dump(body, f, allow_nan=False)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, final)
+    _fsync_dir(state_dir)  # the rename itself must survive a power cut
+
+
+def _parse(body: Any) -> JournalState:
+    if not isinstance(body, dict):
+        raise TypeError("not a JSON object")
+    q_deg = {str(k): [float(x) for x in v] for k, v in body["q_deg"].items()}
+    in_motion_raw = body.get("in_motion")
+    in_motion: dict[str, list[int]] = {}
+    if isinstance(in_motion_raw, dict) and "chain" in in_motion_raw:  # format 1: one move, or null
+        in_motion = {str(in_motion_raw["chain"]): [int(in_motion_raw["joint"])]}
+    elif isinstance(in_motion_raw, dict):
+        in_motion = {str(c): sorted(int(j) for j in js) for c, js in in_motion_raw.items()}
+    elif in_motion_raw is not None:
+        raise TypeError("in_motion must be an object or null")
+    uncertain = {str(c): {int(j): {"reason": str(d["reason"]), "t": float(d.get("t", 0.0))} for j, d in js.items()}
+                 for c, js in (body.get("uncertain") or {}).items()}
+    joints = body.get("joints")
+    return JournalState(str(body["robot"]), q_deg, uncertain, in_motion, float(body.get("t", 0.0)),
+                        {str(c): int(n) for c, n in joints.items()} if joints is not None else None)
 
 
 def read_journal(state_dir: Path) -> JournalState | None:
@@ -45,40 +83,71 @@ def read_journal(state_dir: Path) -> JournalState | None:
     if not path.exists():
         return None
     try:
-        body = json.loads(path.read_text())
-        return JournalState(str(body["robot"]), {k: [float(x) for x in v] for k, v in body["q_deg"].items()},
-                            body.get("in_motion"), float(body.get("t", 0.0)))
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise JournalError(f"{path}: unreadable journal: {e}") from None
+        return _parse(json.loads(path.read_text(encoding="utf-8")))
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
+        raise JournalError(f"{path}: unreadable journal ({type(e).__name__}: {e}); move it away to start "
+                           f"from the config's initial angles") from None
+
+
+def check_fits(state: JournalState, robot: str, joints: dict[str, int], path: Path) -> None:
+    """Refuse a journal of another robot or shape, naming what differs; it stays on disk."""
+    hint = "move it away (it is kept) to start from the config's initial angles"
+    if state.robot != robot:
+        raise JournalError(f"{path}: journal is of robot {state.robot!r}, the config is {robot!r}: {hint}")
+    for chain, n in joints.items():
+        q = state.q_deg.get(chain)
+        if q is None:
+            raise JournalError(f"{path}: journal has no chain {chain!r} (it has {', '.join(state.q_deg)}): {hint}")
+        if len(q) != n:
+            raise JournalError(f"{path}: journal has {len(q)} joints for chain {chain!r}, the config {n}: {hint}")
+    extra = sorted(set(state.q_deg) - set(joints))
+    if extra:
+        raise JournalError(f"{path}: journal has chain {extra[0]!r}, which the config does not: {hint}")
+    for chain, js in list(state.uncertain.items()) + [(c, {j: None for j in v}) for c, v in state.in_motion.items()]:
+        bad = [j for j in js if chain not in joints or not 1 <= j <= joints[chain]]
+        if bad:
+            raise JournalError(f"{path}: journal names joint {bad[0]} of chain {chain!r}, which the config does not "
+                               f"have: {hint}")
 
 
 class JournalWriter:
-    """Writes journal states on a thread, in order, so the control loop never waits on fsync."""
+    """Writes journal states on a thread, in order, so the control loop never waits on fsync.
+
+    Every state carries a sequence number; ``durable_seq`` is the last one on disk, which the
+    shell passes back to the controller (it releases a tendon only once the ``in_motion`` record
+    is durable). ``flush()`` waits until everything put is written (lockstep runs use it so the
+    virtual clock never overtakes the disk)."""
 
     def __init__(self, state_dir: Path):
-        import queue
-        import threading
-
         self.state_dir = state_dir
         self.writes = 0
         self.errors: list[str] = []
-        self._q: "queue.SimpleQueue[JournalState | None]" = queue.SimpleQueue()
+        self.durable_seq = 0
+        self._q: "queue.Queue[tuple[int, dict[str, Any]] | None]" = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="plc-journal", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         while True:
-            state = self._q.get()
-            if state is None:
-                return
+            item = self._q.get()
             try:
-                write_journal(self.state_dir, state)
-                self.writes += 1
-            except OSError as e:
-                self.errors.append(str(e))
+                if item is None:
+                    return
+                seq, body = item
+                try:
+                    write_journal_body(self.state_dir, body)
+                    self.writes += 1
+                    self.durable_seq = seq
+                except OSError as e:  # not acknowledged: the controller will not release on it
+                    self.errors.append(f"{self.state_dir / JOURNAL_NAME}: {e.strerror or e}")
+            finally:
+                self._q.task_done()
 
-    def put(self, state: JournalState) -> None:
-        self._q.put(state)
+    def put(self, seq: int, body: dict[str, Any]) -> None:
+        self._q.put((seq, body))
+
+    def flush(self) -> None:
+        self._q.join()
 
     def close(self) -> None:
         self._q.put(None)

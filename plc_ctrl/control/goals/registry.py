@@ -1,0 +1,27 @@
+"""Goal kind → executor."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from .kinds import MoveJoint, Reconfigure, Wait
+from .reconfigure import ReconfigureExecutor
+from .wait import WaitExecutor
+
+if TYPE_CHECKING:
+    from ..controller import Controller
+    from .base import Executor
+
+EXECUTORS: dict[type, type] = {
+    Reconfigure: ReconfigureExecutor,
+    MoveJoint: ReconfigureExecutor,
+    Wait: WaitExecutor,
+}
+
+
+def executor_for(ctl: "Controller", goal: Any) -> "Executor":
+    try:
+        cls = EXECUTORS[type(goal)]
+    except KeyError:
+        raise TypeError(f"no executor for goal {goal!r}") from None
+    return cls(ctl, goal)

@@ -1,0 +1,155 @@
+"""One joint move of a sequential reconfiguration: release → rotate → lock → verify.
+
+- RELEASE: every other group of the chain must hold (measured and programmed at or above its lock
+  tension, not tipping); the move is journaled ``in_motion`` and, where a journal is kept, the
+  tendon is released only once that record is durable; then the tendon ramps to its released
+  position until the measured tension is below ``safety.free_tension_n``.
+- ROTATE: the shaft turns by the planned (shortest) multiple of a tooth while the joint is dead
+  reckoned from the *measured* shaft angle.
+- LOCK: the group is pulled back to the tension it had before the move.
+- VERIFY: the lock holds; the estimate snaps to its tooth, which must be the planned one; the
+  joint leaves ``in_motion`` and the step is committed (journaled).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from plc_ctrl.config import ChainConfig, TendonGroupConfig
+
+from .planner import JointMove
+from .trajectory import AxisLimits, Move
+
+if TYPE_CHECKING:
+    from .controller import Controller
+
+
+def shaft_limits(chain: ChainConfig) -> AxisLimits:
+    s = chain.shaft
+    return AxisLimits(s.max_speed_rad_s, s.max_accel_rad_s2, s.max_jerk_rad_s3)
+
+
+@dataclass
+class JointMover:
+    """Runs one :class:`JointMove`; ``kind`` is the goal's state (RECONFIGURE / ROTATE_JOINT)."""
+
+    ctl: "Controller"
+    move: JointMove
+    kind: str
+    phase: str = ""
+    phase_start_s: float = 0.0
+    journal_seq: int = 0
+    released: bool = False  # the tendon has started to let go: the joint may turn from here on
+    shaft_move: Move | None = None
+    shaft_start_rad: float = 0.0
+    shaft_target_rad: float = 0.0
+    joint_start_rad: float = 0.0
+    done: bool = False
+
+    @property
+    def chain(self) -> ChainConfig:
+        return self.ctl.cfg.chain(self.move.chain)
+
+    @property
+    def group(self) -> TendonGroupConfig:
+        return self.chain.group_of_joint(self.move.joint)
+
+    def blocked_by(self) -> str | None:
+        """Why this move may not start now (another group of the chain does not hold), or None."""
+        chain, group = self.chain, self.group
+        for other in chain.groups:
+            if other.name == group.name:
+                continue
+            why = self.ctl.why_group_not_holding(chain, other)
+            if why:
+                return f"chain {chain.name!r}: cannot move joint {self.move.joint}: {why}"
+        return None
+
+    def _enter(self, phase: str, now_s: float) -> None:
+        self.phase = phase
+        self.phase_start_s = now_s
+        self.ctl.enter_phase(self.kind, phase)
+
+    def begin(self, now_s: float) -> None:
+        ctl, mv = self.ctl, self.move
+        ctl.estimate.in_motion.add((mv.chain, mv.joint))
+        self.journal_seq = ctl.journal("move_begins")
+        self._enter("RELEASE", now_s)
+
+    def tick(self, now_s: float) -> None:
+        getattr(self, f"_tick_{self.phase.lower()}")(now_s)
+
+    # -- phases --------------------------------------------------------------------------------
+    def _tick_release(self, now_s: float) -> None:
+        ctl, mv, group, chain = self.ctl, self.move, self.group, self.chain
+        sfty = ctl.cfg.safety
+        if not self.released:
+            if not ctl.journal_durable(self.journal_seq):
+                if now_s - self.phase_start_s > sfty.journal_timeout_s:
+                    ctl.fault(f"chain {chain.name!r} joint {mv.joint}: the journal did not confirm the move within "
+                              f"{sfty.journal_timeout_s:g} s ({ctl.journal_problem() or 'no answer'}): not releasing")
+                return
+            self.released = True
+            self.phase_start_s = now_s
+            ctl.release_group(chain, group, now_s)
+            ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
+                      delta_teeth=mv.delta_teeth)
+        drv = ctl.tendons[group.name]
+        elapsed = now_s - self.phase_start_s
+        if drv.ramp_done(now_s) and ctl.tension(group) < sfty.free_tension_n:
+            for j in group.joints:
+                ctl.joints[(chain.name, j)].freed()  # type: ignore[attr-defined]
+            self._start_rotation(now_s)
+        elif elapsed > drv.ramp_duration_s() + sfty.release_timeout_s:
+            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not release "
+                      f"(tension {ctl.tension(group):.1f} N ≥ {sfty.free_tension_n:g} N)")
+
+    def _start_rotation(self, now_s: float) -> None:
+        ctl, mv, chain = self.ctl, self.move, self.chain
+        self.shaft_start_rad = ctl.shaft_angle(chain)
+        self.shaft_target_rad = self.shaft_start_rad + mv.delta_rad
+        self.joint_start_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
+        # the commanded shaft may differ from the measured one by the tracking error: start from
+        # the measured angle (after a clear, too), so the command never jumps
+        ctl.shaft_cmd_rad[chain.name] = self.shaft_start_rad
+        self.shaft_move = Move(self.shaft_start_rad, self.shaft_target_rad, shaft_limits(chain), now_s)
+        ctl.joints[(chain.name, mv.joint)].rotate()  # type: ignore[attr-defined]
+        self._enter("ROTATE", now_s)
+        ctl.event("joint_rotate", chain=chain.name, joint=mv.joint, state="ROTATING",
+                  delta_deg=round(math.degrees(mv.delta_rad), 6))
+
+    def _tick_rotate(self, now_s: float) -> None:
+        ctl, mv, chain = self.ctl, self.move, self.chain
+        assert self.shaft_move is not None
+        ctl.shaft_cmd_rad[chain.name] = self.shaft_move.position_at(now_s)
+        measured = ctl.shaft_angle(chain)
+        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.joint_start_rad + (measured - self.shaft_start_rad)
+        settled = self.shaft_move.done(now_s) and ctl.last_shaft_sent.get(chain.name) == self.shaft_target_rad
+        if settled and abs(measured - self.shaft_target_rad) <= chain.shaft.position_tolerance_rad:
+            group = self.group
+            ctl.lock_group(chain, group, now_s)
+            self._enter("LOCK", now_s)
+            ctl.event("joint_lock", chain=chain.name, joint=mv.joint, state="LOCKING")
+        elif now_s - self.phase_start_s > self.shaft_move.duration_s + ctl.cfg.safety.rotate_timeout_s:
+            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
+                      f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
+
+    def _tick_lock(self, now_s: float) -> None:
+        ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
+        drv = ctl.tendons[group.name]
+        if drv.ramp_done(now_s) and drv.lock_reached(ctl.tension(group)):
+            self._enter("VERIFY", now_s)
+            self._tick_verify(now_s)
+        elif now_s - self.phase_start_s > drv.ramp_duration_s() + ctl.cfg.safety.lock_timeout_s:
+            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not lock "
+                      f"(tension {ctl.tension(group):.1f} N < {group.lock_tension_min_n:g} N)")
+
+    def _tick_verify(self, now_s: float) -> None:
+        ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
+        teeth = ctl.commit_lock(chain, group, now_s)
+        self.done = True
+        if teeth[mv.joint] != mv.to_tooth:
+            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: relocked at tooth {teeth[mv.joint]} "
+                      f"({teeth[mv.joint] * 360 / chain.teeth:g}°), expected tooth {mv.to_tooth}")
