@@ -2,7 +2,9 @@
 
 For every shipped config, one lockstep run of a one-tooth move of each chain's last joint:
 controller compute per tick (Controller.step alone, median / p99 / max), the whole tick (sim +
-bus + controller), and how much faster than real time lockstep runs.
+bus + controller), and how much faster than real time lockstep runs. Then what one trigger of
+each state machine costs (``triggers``): the robot's hierarchical machine fires only on a phase
+change, so it shows in p99 and max, not in the median.
 """
 
 from __future__ import annotations
@@ -59,9 +61,39 @@ def bench(config: Path) -> dict:
             "lockstep_speedup": round(k * cfg.period_s / wall, 1)}
 
 
+def bench_triggers(rounds: int = 2000) -> dict:
+    """What one trigger of each machine costs: the robot's hierarchical machine (a phase change)
+    and the joints' machine (one joint of a 16-joint model list)."""
+    from plc_ctrl.control.states import JointModel, RobotModel, make_joint_machine, make_robot_machine
+
+    robot = RobotModel()
+    make_robot_machine(robot)
+    for t in ("connected", "configured", "enabled", "prepared"):
+        robot.trigger(t)
+    cycle = ("begin_reconfigure", "reconfigure_release", "reconfigure_rotate", "reconfigure_lock",
+             "reconfigure_verify", "finish")
+    t0 = time.perf_counter()
+    for _ in range(rounds):
+        for t in cycle:
+            robot.trigger(t)
+        robot.history.clear()
+    hsm_us = (time.perf_counter() - t0) / (rounds * len(cycle)) * 1e6
+    joints = [JointModel("c", j) for j in range(1, 17)]
+    make_joint_machine(joints)
+    jm = joints[0]
+    cycle_j = ("release", "freed", "rotate", "lock", "locked")
+    t0 = time.perf_counter()
+    for _ in range(rounds):
+        for t in cycle_j:
+            jm.trigger(t)
+        jm.history.clear()
+    joint_us = (time.perf_counter() - t0) / (rounds * len(cycle_j)) * 1e6
+    return {"robot_hsm_trigger_us": round(hsm_us, 1), "joint_machine_trigger_us": round(joint_us, 1)}
+
+
 def main() -> None:
-    print(json.dumps({"bench": "controller", "results": [bench(p) for p in sorted((ROOT / "config").glob("*.yaml"))]},
-                     indent=2))
+    print(json.dumps({"bench": "controller", "results": [bench(p) for p in sorted((ROOT / "config").glob("*.yaml"))],
+                      "triggers": bench_triggers()}, indent=2))
 
 
 if __name__ == "__main__":

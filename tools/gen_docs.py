@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Rewrite the generated part of docs/protocol.md: the bus-budget table of every shipped config.
+"""Rewrite the generated parts of the docs: the bus-budget table of every shipped config in
+docs/protocol.md, and the state-machine diagrams in docs/state_machine.md.
 
     python tools/gen_docs.py           # rewrite in place
-    python tools/gen_docs.py --check   # exit 1 if the table is out of date
+    python tools/gen_docs.py --check   # exit 1 if anything is out of date
 
 The table sits between ``<!-- busload:begin -->`` and ``<!-- busload:end -->``; the numbers come
-from ``plc_ctrl.busload`` (tests/test_busload.py fails when they are stale).
+from ``plc_ctrl.busload`` (tests/test_busload.py fails when they are stale). The diagrams come
+from ``plc_ctrl.diagram`` (tests/test_state_machine.py fails when they are stale).
 """
 
 from __future__ import annotations
@@ -21,8 +23,10 @@ if str(ROOT) not in sys.path:
 
 from plc_ctrl.busload import budget_markdown  # noqa: E402
 from plc_ctrl.config import load_config  # noqa: E402
+from plc_ctrl.diagram import render_doc  # noqa: E402
 
 DOC = ROOT / "docs" / "protocol.md"
+STATE_DOC = ROOT / "docs" / "state_machine.md"
 BEGIN, END = "<!-- busload:begin -->", "<!-- busload:end -->"
 
 
@@ -43,16 +47,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true")
     args = ap.parse_args(argv)
-    text = DOC.read_text()
-    new = render(text)
-    if args.check:
-        if new != text:
-            print(f"{DOC}: bus-budget table is stale (run tools/gen_docs.py)", file=sys.stderr)
-            return 1
-        return 0
-    DOC.write_text(new)
-    print(f"wrote {DOC}")
-    return 0
+    stale = 0
+    for doc, rewrite in ((DOC, render), (STATE_DOC, render_doc)):
+        text = doc.read_text()
+        new = rewrite(text)
+        if args.check:
+            if new != text:
+                print(f"{doc}: generated part is stale (run tools/gen_docs.py)", file=sys.stderr)
+                stale = 1
+            continue
+        doc.write_text(new)
+        print(f"wrote {doc}")
+    return stale
 
 
 if __name__ == "__main__":
