@@ -15,7 +15,8 @@ from typing import Any
 
 import cantools
 
-PROTOCOL_VERSION = (1, 0)  # (major, minor): a node of another major version is refused
+PROTOCOL_VERSION = (1, 1)  # (major, minor): a node of another major version is refused
+# 1.1: TendonSetpoint gained tension_n (appended, DLC 6 → 8) and mode TENSION
 
 DBC_PATH = Path(__file__).with_name("plc.dbc")
 NODE_ID_BITS = 7
@@ -48,6 +49,7 @@ class Command(enum.IntEnum):
 class Mode(enum.IntEnum):
     HOLD = 0
     POSITION = 1
+    TENSION = 2  # tendon nodes only: regulate the load cell's tension to tension_n, up to position_mm
 
 
 class Fault(enum.IntFlag):

@@ -176,8 +176,15 @@ def test_every_identifier_has_one_kind_of_transmitter():
         assert host == (set(m.senders) == {"HOST"}), m.name  # never host and node on one id
 
 
+# signals appended since 1.0, by message: (new DLC, [(name, start, length, signed, scale)])
+APPENDED_SINCE_1_0 = {
+    "TendonSetpoint": (8, [("tension_n", 48, 16, False, 0.01)]),  # 1.1: TENSION mode's target
+}
+
+
 def test_existing_layouts_are_unchanged():
-    """The controller and simulator depend on these: frame ids, DLCs, signal bit layouts, scales."""
+    """The controller and simulator depend on these: frame ids, DLCs, signal bit layouts, scales
+    as of protocol 1.0. A minor version may only append signals (and grow the DLC for them)."""
     want = {
         "EStop": (0x000, 1, [("reason", 0, 8, False, 1)]),
         "NodeCommand": (0x080, 1, [("command", 0, 8, False, 1)]),
@@ -193,10 +200,48 @@ def test_existing_layouts_are_unchanged():
                                  ("protocol_major", 24, 8, False, 1), ("protocol_minor", 32, 8, False, 1),
                                  ("node_kind", 40, 8, False, 1), ("counter", 48, 8, False, 1)]),
     }
+    assert set(APPENDED_SINCE_1_0) <= set(want)
     for name, (fid, dlc, sigs) in want.items():
         m = MESSAGES[name]
-        assert (m.frame_id, m.length) == (fid, dlc), name
-        assert [(s.name, s.start, s.length, s.is_signed, s.scale) for s in m.signals] == sigs, name
+        new_dlc, appended = APPENDED_SINCE_1_0.get(name, (dlc, []))
+        assert (m.frame_id, m.length) == (fid, new_dlc), name
+        layout = [(s.name, s.start, s.length, s.is_signed, s.scale) for s in m.signals]
+        assert layout[:len(sigs)] == sigs, name  # the 1.0 signals did not move
+        assert layout[len(sigs):] == appended, name
+        old_bits = max(start + length for _, start, length, _, _ in sigs)
+        assert all(start >= old_bits for _, start, _, _, _ in appended), name  # appended behind them
+        assert old_bits <= 8 * dlc
+
+
+def test_tendon_setpoint_tension_keeps_the_1_0_bytes_in_place():
+    f = fp.encode("TendonSetpoint", 2, position_mm=-4.5, mode=fp.Mode.TENSION, counter=7, tension_n=42.42)
+    assert f.can_id == 0x102 and len(f.data) == 8
+    assert f.data[:4] == (-4500).to_bytes(4, "little", signed=True)
+    assert f.data[4:6] == bytes([2, 7])
+    assert f.data[6:8] == (4242).to_bytes(2, "little")
+    d = fp.decode(f)
+    assert d.signals["mode"] == fp.Mode.TENSION and d.signals["counter"] == 7
+    assert d.signals["position_mm"] == pytest.approx(-4.5, abs=1e-9)
+    assert d.signals["tension_n"] == pytest.approx(42.42, abs=1e-9)
+    at_max = fp.decode(fp.encode("TendonSetpoint", 2, position_mm=0.0, mode=2, counter=0, tension_n=655.35))
+    assert at_max.signals["tension_n"] == pytest.approx(655.35)
+    for bad in (-0.01, 655.36):
+        with pytest.raises(fp.ProtocolError, match="cannot encode TendonSetpoint for node 2"):
+            fp.encode("TendonSetpoint", 2, position_mm=0.0, mode=2, counter=0, tension_n=bad)
+    with pytest.raises(fp.ProtocolError, match="cannot encode TendonSetpoint"):
+        fp.encode("TendonSetpoint", 2, position_mm=0.0, mode=1, counter=0)  # tension_n is not optional
+
+
+def test_modes_and_version():
+    assert fp.PROTOCOL_VERSION == (1, 1)
+    assert DB.version == f"plc-ctrl {fp.PROTOCOL_VERSION[0]}.{fp.PROTOCOL_VERSION[1]}"
+    assert {e.name: e.value for e in fp.Mode} == {"HOLD": 0, "POSITION": 1, "TENSION": 2}
+
+    def choices(msg, sig):
+        return {int(k): str(v) for k, v in MESSAGES[msg].get_signal_by_name(sig).choices.items()}
+
+    assert choices("TendonSetpoint", "mode") == {0: "HOLD", 1: "POSITION", 2: "TENSION"}
+    assert choices("ShaftSetpoint", "mode") == {0: "HOLD", 1: "POSITION"}  # TENSION is a tendon mode
 
 
 def test_identify_carries_version_kind_and_hash():
@@ -207,7 +252,7 @@ def test_identify_carries_version_kind_and_hash():
     assert f.can_id == 0x789 and len(f.data) == 8
     assert f.data[3:7] == h.to_bytes(4, "little")
     d = fp.decode(f)
-    assert d.signals == {"protocol_major": 1, "protocol_minor": 0, "node_kind": 2, "dbc_hash": h, "reason": 1}
+    assert d.signals == {"protocol_major": 1, "protocol_minor": 1, "node_kind": 2, "dbc_hash": h, "reason": 1}
 
 
 def test_param_request_and_response():
@@ -231,7 +276,7 @@ def test_param_request_and_response():
 
 def test_check_protocol_version():
     fp.check_protocol_version(4, fp.PROTOCOL_VERSION[0], fp.PROTOCOL_VERSION[1] + 3)  # another minor is fine
-    with pytest.raises(fp.ProtocolError, match=r"node 4 speaks protocol 2\.0, the host speaks 1\.0: major versions differ"):
+    with pytest.raises(fp.ProtocolError, match=r"node 4 speaks protocol 2\.0, the host speaks 1\.1: major versions differ"):
         fp.check_protocol_version(4, 2, 0)
 
 

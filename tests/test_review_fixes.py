@@ -115,7 +115,7 @@ def test_node_refuses_a_bad_mode_and_ignores_repeated_counters():
     node = sim.nodes[1]
     node.state = NodeState.OPERATIONAL
     node._last_setpoint_s = 0.0
-    sp = encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=7)
+    sp = encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=7, tension_n=0.0)
     sim.receive([sp], 0.01)
     sim.receive([sp, sp], 0.05)  # the same frame again: no fresh setpoint
     assert node.setpoints_seen == 1 and node._last_setpoint_s == 0.01
@@ -124,7 +124,7 @@ def test_node_refuses_a_bad_mode_and_ignores_repeated_counters():
     assert node.faults & Fault.WATCHDOG
     other = sim.nodes[2]
     other.state = NodeState.OPERATIONAL
-    sim.receive([encode("TendonSetpoint", 2, position_mm=4.0, mode=7, counter=1)], 0.2)
+    sim.receive([encode("TendonSetpoint", 2, position_mm=4.0, mode=7, counter=1, tension_n=0.0)], 0.2)
     assert other.state == NodeState.FAULT and other.faults & Fault.BAD_SETPOINT
 
 
@@ -205,17 +205,18 @@ def _operational_node(cfg, node_id):
 def test_node_ignores_a_late_copy_of_an_older_setpoint():
     sim, node = _operational_node(arm(), 1)
     for t, counter, pos in ((0.01, 10, 4.1), (0.02, 11, 4.2), (0.03, 10, 4.0)):  # the last is an old frame
-        sim.receive([encode("TendonSetpoint", 1, position_mm=pos, mode=1, counter=counter)], t)
+        sim.receive([encode("TendonSetpoint", 1, position_mm=pos, mode=1, counter=counter, tension_n=0.0)], t)
     assert node.target_mm == pytest.approx(4.2)
     assert node.setpoints_seen == 2
-    sim.receive([encode("TendonSetpoint", 1, position_mm=4.3, mode=1, counter=(11 + 100) & 0xFF)], 0.04)
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.3, mode=1, counter=(11 + 100) & 0xFF, tension_n=0.0)],
+                0.04)
     assert node.target_mm == pytest.approx(4.3)  # counters wrap: 111 is newer than 11
 
 
 def test_an_expired_watchdog_cannot_be_fed_late():
     sim, node = _operational_node(arm(), 1)
-    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=1)], 0.004)
-    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=2)], 0.5)  # 0.1 s watchdog
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=1, tension_n=0.0)], 0.004)
+    sim.receive([encode("TendonSetpoint", 1, position_mm=4.0, mode=1, counter=2, tension_n=0.0)], 0.5)  # 0.1 s watchdog
     assert node.state == NodeState.FAULT and node.faults & Fault.WATCHDOG
 
 

@@ -252,11 +252,11 @@ int plc_tendon_setpoint_pack(
 {
     uint32_t position_mm;
 
-    if (size < 6u) {
+    if (size < 8u) {
         return (-EINVAL);
     }
 
-    memset(&dst_p[0], 0, 6);
+    memset(&dst_p[0], 0, 8);
 
     position_mm = (uint32_t)src_p->position_mm;
     dst_p[0] |= pack_left_shift_u32(position_mm, 0u, 0xffu);
@@ -265,8 +265,10 @@ int plc_tendon_setpoint_pack(
     dst_p[3] |= pack_right_shift_u32(position_mm, 24u, 0xffu);
     dst_p[4] |= pack_left_shift_u8(src_p->mode, 0u, 0xffu);
     dst_p[5] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(src_p->tension_n, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(src_p->tension_n, 8u, 0xffu);
 
-    return (6);
+    return (8);
 }
 
 int plc_tendon_setpoint_unpack(
@@ -276,7 +278,7 @@ int plc_tendon_setpoint_unpack(
 {
     uint32_t position_mm;
 
-    if (size < 6u) {
+    if (size < 8u) {
         return (-EINVAL);
     }
 
@@ -287,6 +289,8 @@ int plc_tendon_setpoint_unpack(
     dst_p->position_mm = (int32_t)position_mm;
     dst_p->mode = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
     dst_p->counter = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
+    dst_p->tension_n = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    dst_p->tension_n |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
 
     return (0);
 }
@@ -364,6 +368,28 @@ bool plc_tendon_setpoint_counter_is_in_range(uint8_t value)
 bool plc_tendon_setpoint_counter_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint16_t plc_tendon_setpoint_tension_n_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value / 0.01)));
+}
+
+double plc_tendon_setpoint_tension_n_decode(uint16_t value)
+{
+    return ((double)value * 0.01);
+}
+
+bool plc_tendon_setpoint_tension_n_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool plc_tendon_setpoint_tension_n_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 655.35));
 }
 
 int plc_shaft_setpoint_pack(

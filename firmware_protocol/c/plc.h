@@ -59,7 +59,7 @@ extern "C" {
 /* Frame lengths in bytes. */
 #define PLC_E_STOP_LENGTH (1u)
 #define PLC_NODE_COMMAND_LENGTH (1u)
-#define PLC_TENDON_SETPOINT_LENGTH (6u)
+#define PLC_TENDON_SETPOINT_LENGTH (8u)
 #define PLC_SHAFT_SETPOINT_LENGTH (6u)
 #define PLC_TENDON_STATUS_LENGTH (8u)
 #define PLC_SHAFT_STATUS_LENGTH (8u)
@@ -91,6 +91,7 @@ extern "C" {
 
 #define PLC_TENDON_SETPOINT_MODE_HOLD_CHOICE (0u)
 #define PLC_TENDON_SETPOINT_MODE_POSITION_CHOICE (1u)
+#define PLC_TENDON_SETPOINT_MODE_TENSION_CHOICE (2u)
 
 #define PLC_SHAFT_SETPOINT_MODE_HOLD_CHOICE (0u)
 #define PLC_SHAFT_SETPOINT_MODE_POSITION_CHOICE (1u)
@@ -146,6 +147,7 @@ extern "C" {
 #define PLC_TENDON_SETPOINT_POSITION_MM_NAME "position_mm"
 #define PLC_TENDON_SETPOINT_MODE_NAME "mode"
 #define PLC_TENDON_SETPOINT_COUNTER_NAME "counter"
+#define PLC_TENDON_SETPOINT_TENSION_N_NAME "tension_n"
 #define PLC_SHAFT_SETPOINT_ANGLE_RAD_NAME "angle_rad"
 #define PLC_SHAFT_SETPOINT_MODE_NAME "mode"
 #define PLC_SHAFT_SETPOINT_COUNTER_NAME "counter"
@@ -214,12 +216,14 @@ struct plc_node_command_t {
 /**
  * Signals in message TendonSetpoint.
  *
- * Priority 3 of 10. Host to tendon node (base 0x100 + node id), every control tick. Actuator position setpoint. A valid setpoint feeds the node watchdog. Mode HOLD keeps the present position.
+ * Priority 3 of 10. Host to tendon node (base 0x100 + node id), every control tick. Actuator setpoint; a valid setpoint of any mode feeds the node watchdog. Mode HOLD keeps the present position. Mode POSITION drives the actuator to position_mm. Mode TENSION regulates the measured tendon tension (the node's own load cell) to tension_n, never above the node's MAX_TENSION, and never drives the actuator beyond position_mm, which in TENSION mode is the travel limit of the regulation (so a lying load cell cannot pull the tendon past it); the node keeps regulating until the next setpoint. In HOLD and POSITION tension_n is ignored (the host sends 0). A position_mm outside the node's travel, a TENSION setpoint above MAX_TENSION, or an unknown mode is a BAD_SETPOINT (latched). Protocol 1.1 appended tension_n (DLC 6 to 8); the earlier signals kept their bits.
  *
  * All signal values are as on the CAN bus.
  */
 struct plc_tendon_setpoint_t {
     /**
+     * POSITION: the actuator target; TENSION: the farthest the regulation may drive the actuator; HOLD: not acted on. In every mode it must lie within the node travel
+     *
      * Range: -2147483648..2147483647 (-2147483.648..2147483.647 mm)
      * Scale: 0.001
      * Offset: 0
@@ -227,6 +231,8 @@ struct plc_tendon_setpoint_t {
     int32_t position_mm;
 
     /**
+     * 0 HOLD, 1 POSITION, 2 TENSION
+     *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
@@ -239,12 +245,21 @@ struct plc_tendon_setpoint_t {
      * Offset: 0
      */
     uint8_t counter;
+
+    /**
+     * TENSION: the tension target, at most MAX_TENSION; HOLD and POSITION: ignored (the host sends 0)
+     *
+     * Range: 0..65535 (0..655.35 N)
+     * Scale: 0.01
+     * Offset: 0
+     */
+    uint16_t tension_n;
 };
 
 /**
  * Signals in message ShaftSetpoint.
  *
- * Priority 4 of 10. Host to shaft node (base 0x180 + node id), every control tick. Absolute motor angle setpoint. A valid setpoint feeds the node watchdog.
+ * Priority 4 of 10. Host to shaft node (base 0x180 + node id), every control tick. Absolute motor angle setpoint. A valid setpoint feeds the node watchdog. Mode 2 (TENSION) is for tendon nodes only: on a shaft node it is a BAD_SETPOINT (latched).
  *
  * All signal values are as on the CAN bus.
  */
@@ -840,6 +855,46 @@ bool plc_tendon_setpoint_counter_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool plc_tendon_setpoint_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t plc_tendon_setpoint_tension_n_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double plc_tendon_setpoint_tension_n_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_tendon_setpoint_tension_n_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_tendon_setpoint_tension_n_is_in_phys_range(double value);
 
 /**
  * Pack message ShaftSetpoint.

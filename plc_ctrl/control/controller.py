@@ -841,7 +841,7 @@ class Controller:
                     self.stats["clamped_setpoints"] += 1
                     self._event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
                 out.append(encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(self._mode),
-                                  counter=counter))
+                                  counter=counter, tension_n=0.0))
             shaft = self.shaft_cmd_rad.get(c.name)
             if shaft is None:
                 continue
