@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_protocol import ProtocolError, decode
+from firmware_protocol import Mode, ProtocolError, decode
 from plc_ctrl.config import RobotConfig, load_config
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 
@@ -46,7 +46,13 @@ class InvariantChecker:
                 continue
             if m.name == "TendonSetpoint":
                 g = self._groups[m.node_id]
-                tension = max(0.0, g.stiffness_n_per_mm * (m.signals["position_mm"] - g.slack_position_mm))
+                position = m.signals["position_mm"]
+                if m.signals["mode"] == Mode.TENSION:  # a tension target, and a limit no further than max tension
+                    tension = m.signals["tension_n"]
+                    limit = g.slack_position_mm + g.max_tension_n / g.stiffness_n_per_mm
+                    assert position <= limit + 1e-6, f"t={now_s}: {g.name} TENSION limit {position} mm > {limit} mm"
+                else:
+                    tension = max(0.0, g.stiffness_n_per_mm * (position - g.slack_position_mm))
                 self.tendon_setpoints += 1
                 self.max_commanded_tension_n = max(self.max_commanded_tension_n, tension)
                 assert tension <= g.max_tension_n + 1e-6, f"t={now_s}: {g.name} commanded {tension} N"

@@ -9,6 +9,7 @@ holds at once and latches ESTOP, without the host.
 from __future__ import annotations
 
 import abc
+import math
 
 from firmware_protocol import (
     NODE_HARD_LIMITS,
@@ -31,6 +32,12 @@ from firmware_protocol import (
 
 _EPS_S = 1e-9
 MAX_SHAFT_SETPOINT_JUMP_RAD = 0.5
+# TENSION mode: actuator velocity per newton of tension error. On a tendon of stiffness k the loop
+# is first order with time constant 1 / (gain·k): 25 ms at 20 N/mm, 33 ms at 15 N/mm, so a step
+# settles (2 %) in about 0.1-0.15 s. Per control step the error shrinks by the factor
+# 1 - gain·k·dt: 0.84 at 20 N/mm and 250 Hz, 0.94 at 15 N/mm and 500 Hz, so the tension approaches
+# the target from one side, never overshooting it (which needs gain·k·dt > 1; unstable beyond 2).
+TENSION_GAIN_MM_S_PER_N = 2.0
 
 
 class _Periodic:
@@ -52,6 +59,7 @@ class _Periodic:
 
 class SimNode(abc.ABC):
     kind: NodeKind
+    SETPOINT_MODES: tuple[Mode, ...] = (Mode.HOLD, Mode.POSITION)  # any other mode is a BAD_SETPOINT
 
     def __init__(self, node_id: int, *, heartbeat_rate_hz: float, status_rate_hz: float, watchdog_s: float,
                  protocol_version: tuple[int, int] = PROTOCOL_VERSION):
@@ -154,12 +162,12 @@ class SimNode(abc.ABC):
     def accept_setpoint(self, now_s: float, mode: int, counter: int) -> bool:
         """Whether a setpoint may act now; feeds the watchdog only when it may.
 
-        Only OPERATIONAL accepts; a mode other than HOLD/POSITION is a BAD_SETPOINT; a frame
+        Only OPERATIONAL accepts; a mode not in SETPOINT_MODES is a BAD_SETPOINT; a frame
         whose rolling counter did not advance (a repeat, a stale copy) is ignored and does not
         feed the watchdog."""
         if self.state != NodeState.OPERATIONAL:
             return False
-        if mode not in (Mode.HOLD, Mode.POSITION):
+        if mode not in self.SETPOINT_MODES:
             self.latch(Fault.BAD_SETPOINT)
             return False
         if (self._last_setpoint_counter is not None
@@ -212,9 +220,17 @@ class SimNode(abc.ABC):
 
 
 class TendonNode(SimNode):
-    """Position-controlled linear actuator; the plant sets ``tension_n`` from the tendon."""
+    """Linear actuator with a load cell; the plant sets ``tension_n`` (the true tension).
+
+    POSITION drives to ``target_mm``. TENSION regulates the load cell's reading (bias and spikes
+    included: a lying sensor fools the node too) to ``tension_target_n`` with velocity
+    ``TENSION_GAIN_MM_S_PER_N`` × error, at most MAX_SPEED, never beyond ``target_mm`` (the
+    setpoint's position_mm, the regulation's travel limit). ``hold()`` freezes the actuator and
+    leaves TENSION mode.
+    """
 
     kind = NodeKind.TENDON
+    SETPOINT_MODES = (Mode.HOLD, Mode.POSITION, Mode.TENSION)
     HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.TENDON}
 
     def params(self) -> dict[ParamId, float]:
@@ -239,31 +255,56 @@ class TendonNode(SimNode):
         self.max_tension_n = max_tension_n
         self.travel_mm = travel_mm
         self.tension_n = 0.0
+        self.mode = Mode.HOLD
+        self.tension_target_n = 0.0
         self.stuck = False  # fault injection: the actuator does not move
+
+    def _setpoint_in_range(self, position_mm: float, mode: int, tension_n: float) -> bool:
+        if not self.travel_mm[0] <= position_mm <= self.travel_mm[1]:
+            return False
+        return mode != Mode.TENSION or (math.isfinite(tension_n) and 0.0 <= tension_n <= self.max_tension_n)
 
     def _on_message(self, msg: Decoded, now_s: float) -> None:
         if msg.name != "TendonSetpoint":
             return
-        pos = float(msg.signals["position_mm"])
-        if not self.travel_mm[0] <= pos <= self.travel_mm[1]:
+        sig = msg.signals
+        pos, mode, tension = float(sig["position_mm"]), int(sig["mode"]), float(sig["tension_n"])
+        if not self._setpoint_in_range(pos, mode, tension):
             if self.state == NodeState.OPERATIONAL:
                 self.latch(Fault.BAD_SETPOINT)
             return
-        if not self.accept_setpoint(now_s, int(msg.signals["mode"]), int(msg.signals["counter"])):
+        if not self.accept_setpoint(now_s, mode, int(sig["counter"])):
             return
-        if int(msg.signals["mode"]) == Mode.POSITION:
-            self.target_mm = pos
-        else:
+        if mode == Mode.HOLD:
             self.hold()
+            return
+        self.mode = Mode(mode)
+        self.target_mm = pos
+        self.tension_target_n = tension if mode == Mode.TENSION else 0.0
 
     def hold(self) -> None:
         self.target_mm = self.position_mm
+        self.mode = Mode.HOLD
+        self.tension_target_n = 0.0
+
+    def measured_tension_n(self) -> float:
+        """What the load cell reads: the true tension plus any injected bias or spike."""
+        return max(0.0, self.reading("tension_n", self.tension_n))
+
+    def _tension_step_mm(self, dt_s: float) -> float:
+        """The step the tension loop asks for, from the last plant step's tension, kept within
+        the travel and short of the setpoint's position limit."""
+        error_n = self.tension_target_n - self.measured_tension_n()
+        wanted = self.position_mm + TENSION_GAIN_MM_S_PER_N * error_n * dt_s
+        limit = min(self.target_mm, self.travel_mm[1])
+        return max(self.travel_mm[0], min(limit, wanted)) - self.position_mm
 
     def move(self, dt_s: float) -> None:
         if self.stuck or dt_s <= 0:
             self.velocity_mm_s = 0.0
             return
-        step = max(-self.max_speed_mm_s * dt_s, min(self.max_speed_mm_s * dt_s, self.target_mm - self.position_mm))
+        wanted = self._tension_step_mm(dt_s) if self.mode == Mode.TENSION else self.target_mm - self.position_mm
+        step = max(-self.max_speed_mm_s * dt_s, min(self.max_speed_mm_s * dt_s, wanted))
         self.position_mm += step
         self.velocity_mm_s = step / dt_s
 
@@ -275,7 +316,7 @@ class TendonNode(SimNode):
         return encode("TendonStatus", self.node_id,
                       position_mm=max(-8388.608, min(8388.607, round(self.reading("position_mm", self.position_mm), 3))),
                       velocity_mm_s=max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
-                      tension_n=max(0.0, min(655.35, round(self.reading("tension_n", self.tension_n), 2))),
+                      tension_n=min(655.35, round(self.measured_tension_n(), 2)),
                       counter=self._status_counter)
 
 
