@@ -1,4 +1,4 @@
-"""Protocol 1.1 TENSION mode on the simulated tendon nodes.
+"""Protocol 1.1 TENSION mode on the simulated tendon nodes, and the perched ring's shorter tendon.
 
 The nodes run OPERATIONAL without a host (``enabled_sim``); setpoints go in as real frames. All
 times are simulation times.
@@ -253,6 +253,72 @@ def test_tension_setpoints_feed_the_watchdog_and_repeats_do_not():
         r.sim.receive([repeat], r.now_s)
         r.run(0.05)
     assert r.node.faults == Fault.WATCHDOG and r.node.mode == Mode.HOLD
+
+
+# ---------------------------------------------------------------------------------------------
+# the perched ring shortens the tendon path
+
+
+def _perch_joint_3(r: TensionRun) -> None:
+    """Release joint 3, turn the shaft half a tooth (plus the friction lag), so that relocking
+    puts its ring tooth tip on tooth tip."""
+    chain = r.sim.chains["arm"]
+    r.send(Mode.POSITION, 0.0)
+    r.run(0.4)
+    sc = r.cfg.chain(None).shaft
+    chain.shaft.target_rad = chain.shaft.angle_rad + math.radians(18) + sc.friction_nmm / sc.torsional_stiffness_nmm_per_rad
+    r.run(1.2)
+    assert math.degrees(chain.q_rad[2]) == pytest.approx(18.0)
+
+
+def _mesh_joint_3(r: TensionRun) -> tuple[np.ndarray, np.ndarray]:
+    """Turn the perched joint back 4° into its capture window; returns (tension, position) per step."""
+    chain = r.sim.chains["arm"]
+    chain.shaft.target_rad = chain.shaft.angle_rad - math.radians(4)
+    _, tension, x = r.run(0.5)
+    assert not chain.perched.any() and chain.engaged.all()
+    assert chain.q_rad[2] == pytest.approx(0.0, abs=1e-12)
+    return tension, x
+
+
+def test_a_perched_ring_stops_the_actuator_short_by_a_tooth_height_in_tension_mode():
+    r = TensionRun("five_unit_arm.yaml", "j3")
+    chain = r.sim.chains["arm"]
+    _perch_joint_3(r)
+    r.tension(30.0)
+    _, tension, x = r.run(0.5)
+    assert chain.perched.tolist() == [False, False, True, False, False] and not chain.engaged[2]
+    assert chain.effective_slack_mm().tolist() == [2.0, 2.0, 1.0, 2.0, 2.0]
+    assert tension[-1] == pytest.approx(30.0, abs=1e-6)
+    assert x[-1] == pytest.approx(2.0 - 1.0 + 30.0 / 20.0, abs=1e-6)  # 2.5 mm, not 3.5 mm
+    tension, x = _mesh_joint_3(r)
+    meshed_at = np.argmax(tension < 20.0)
+    assert tension[meshed_at] == pytest.approx(30.0 - 20.0 * 1.0, abs=1e-6)  # lost k·h at once
+    assert x[-1] == pytest.approx(3.5, abs=1e-6) and tension[-1] == pytest.approx(30.0, abs=1e-6)  # pulled in by h
+    assert chain.effective_slack_mm().tolist() == [2.0] * 5
+
+
+def test_a_perched_ring_in_position_hold_reads_k_h_more_until_it_meshes():
+    r = TensionRun("five_unit_arm.yaml", "j3")
+    chain = r.sim.chains["arm"]
+    _perch_joint_3(r)
+    r.send(Mode.POSITION, 3.5)
+    _, tension, x = r.run(0.5)
+    assert chain.perched[2] and x[-1] == 3.5
+    assert tension[-1] == pytest.approx(20.0 * (3.5 - 1.0))  # 50 N where a meshed ring reads 30 N
+    tension, x = _mesh_joint_3(r)
+    assert np.all(x == 3.5)
+    assert tension[-1] == pytest.approx(30.0)
+
+
+def test_every_perched_joint_of_a_multi_joint_group_shortens_its_slack():
+    cfg = load_config(config_path("pipe_robot.yaml"))
+    sim = enabled_sim(cfg)
+    chain = sim.chains["pipe"]
+    chain.perched[[0, 4, 14]] = True  # rear joints 1 and 5, and joint 15 (group j15)
+    assert chain.effective_slack_mm().tolist() == [6.0 - 2.0, 2.0, 1.0, 2.0]
+    chain.tendons["rear"].position_mm = 7.0
+    assert chain.group_tensions_n()[0] == pytest.approx(15.0 * (7.0 - 4.0))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,7 +1,10 @@
 """The chain plant: which joints are engaged, and where the shaft turns them.
 
 - A joint is engaged (its rings meshed) while its group's tendon tension is at or above the
-  group's engage threshold; engaging snaps it to the nearest tooth (the ring cams onto it).
+  group's engage threshold; engaging snaps it to the nearest tooth (the ring cams onto it), unless
+  the ring is beyond its capture window of a tooth: then it perches, tooth tip on tooth tip.
+- The tendon is a linear spring from its group's effective slack position: ``slack_position_mm``
+  shortened by the tooth height of each of its perched joints (see ``SimChain.effective_slack_mm``).
 - The shaft turns a free joint only when it is its chain's only free joint (the whole distal
   section turns as one body). With no joint free the shaft stalls. With two or more free the
   motion is undetermined: the sim turns the most proximal free joint, deterministically, and
@@ -69,32 +72,46 @@ class SimChain:
         self._capture_rad = np.array([u.capture_window_rad for u in cfg.units])
         self.perched = np.zeros(n, dtype=bool)
         self.perch_events: list[tuple[float, int, float]] = []  # (t, joint, misalignment rad)
+        groups = cfg.groups
+        self._slack_mm = np.array([g.slack_position_mm for g in groups], dtype=float)
+        self._stiffness_n_per_mm = np.array([g.stiffness_n_per_mm for g in groups], dtype=float)
+        self._engage_n = np.array([g.engage_tension_n for g in groups], dtype=float)
+        self._rise_n = np.zeros(len(groups))  # load-induced tension rise per group, this step
         self.update_tensions()
         self.engaged = self._engaged_now()
         self.q_rad[self.engaged] = np.round(self.q_rad[self.engaged] / self.tooth_rad) * self.tooth_rad
 
-    def group_tension_n(self, gi: int) -> float:
-        if self.snapped[gi]:
-            return 0.0
-        g = self.cfg.groups[gi]
-        node = self.tendons[g.name]
-        return max(0.0, g.stiffness_n_per_mm * (node.position_mm - g.slack_position_mm))
+    def effective_slack_mm(self) -> np.ndarray:
+        """Per group: the actuator position at which its tendon becomes taut.
+
+        A perched ring holds its two rings apart by the tooth height, and we assume the tendon
+        path through that joint lengthens 1:1 with that gap, so each perched joint of a group
+        shortens its slack position by that joint's tooth height."""
+        shortening = np.bincount(self._group_of_joint, weights=self._tooth_height_mm * self.perched,
+                                 minlength=len(self._slack_mm))
+        return self._slack_mm - shortening
+
+    def group_tensions_n(self) -> np.ndarray:
+        """Per group: the tension the actuator sets (loads not included)."""
+        x = np.array([self.tendons[g.name].position_mm for g in self.cfg.groups])
+        t = np.maximum(0.0, self._stiffness_n_per_mm * (x - self.effective_slack_mm()))
+        return np.where(self.snapped, 0.0, t)
 
     def update_tensions(self) -> None:
-        for gi, g in enumerate(self.cfg.groups):
-            self.tendons[g.name].tension_n = self.group_tension_n(gi)
+        """Set every node's tension from its actuator and this step's load-induced rise."""
+        for g, t in zip(self.cfg.groups, self.group_tensions_n() + self._rise_n):
+            self.tendons[g.name].tension_n = float(t)
 
     def _engaged_now(self) -> np.ndarray:
         """Rings meshed: the group's (actuator-set) tension is at engage, and the load has not
         lifted the ring clear of its teeth."""
-        engaged_group = np.array([self.group_tension_n(gi) >= g.engage_tension_n for gi, g in enumerate(self.cfg.groups)])
+        engaged_group = self.group_tensions_n() >= self._engage_n
         return engaged_group[self._group_of_joint] & ~self.load_state.lifted
 
     def _apply_loads(self, now_s: float, dt_s: float) -> None:
         """The lever model under the external loads: openings, tension rise, lift, slip."""
-        base = np.array([self.group_tension_n(gi) for gi in range(len(self.cfg.groups))])
-        per_joint_t = base[self._group_of_joint]
-        meshed = per_joint_t >= np.array([self.cfg.groups[gi].engage_tension_n for gi in self._group_of_joint])
+        per_joint_t = self.group_tensions_n()[self._group_of_joint]
+        meshed = per_joint_t >= self._engage_n[self._group_of_joint]
         was_lifted = self.load_state.lifted
         ls = joint_loads(self.geometry, self.q_rad, meshed, per_joint_t, self.loads, now_s)
         ls.lifted = 2.0 * self.geometry.fulcrum_mm * ls.opening_rad >= self._tooth_height_mm
@@ -105,9 +122,7 @@ class SimChain:
         self.q_rad[spin] += turn
         self.twist_rad -= float(np.sum(turn))  # the shaft is fixed to the last unit
         self.load_state = ls
-        for gi, g in enumerate(self.cfg.groups):
-            rise = float(sum(ls.tension_rise_n[j - 1] for j in g.joints))
-            self.tendons[g.name].tension_n = base[gi] + rise
+        self._rise_n = np.bincount(self._group_of_joint, weights=ls.tension_rise_n, minlength=len(self._slack_mm))
 
     def _record_reseats(self, now_s: float, newly: np.ndarray, was_lifted: np.ndarray) -> None:
         for j in np.flatnonzero(newly & was_lifted):
@@ -116,14 +131,15 @@ class SimChain:
                 self.slip_events.append((now_s, int(j) + 1, teeth))
 
     def step(self, now_s: float, dt_s: float) -> PlantStep:
+        """One physics step. The nodes move on the tensions of the previous step (what their
+        load cells last read); the tensions are then set once, after this step's loads and
+        perching, so that the state a step ends with is consistent."""
         for node in self.tendons.values():
             node.move(dt_s)
-        self.update_tensions()
         was_lifted = self.load_state.lifted
+        self._rise_n = np.zeros_like(self._rise_n)
         if self.loads or was_lifted.any():
             self._apply_loads(now_s, dt_s)
-        for node in self.tendons.values():
-            node.check_limits()
         engaged = self._engaged_now()
         newly = engaged & ~self.engaged
         if newly.any():  # a ring pressed down within the capture window of a tooth meshes;
@@ -144,6 +160,9 @@ class SimChain:
             self.q_rad[newly] = snapped
             self._record_reseats(now_s, newly, was_lifted)
         self.engaged = engaged
+        self.update_tensions()
+        for node in self.tendons.values():
+            node.check_limits()
         free = np.flatnonzero(~engaged)
         free_joints = tuple(int(j) + 1 for j in free)
 
