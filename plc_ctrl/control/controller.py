@@ -535,7 +535,7 @@ class Controller:
                     self.event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
                 mode = Mode.HOLD if self.holding else drv.mode
                 out.append(encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(mode),
-                                  counter=counter))
+                                  counter=counter, tension_n=0.0))
             shaft = self.shaft_cmd_rad.get(c.name)
             if shaft is None:
                 continue
