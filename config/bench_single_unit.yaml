@@ -7,6 +7,15 @@ bus:
   status_rate_hz: 125
   heartbeat_rate_hz: 10
   node_watchdog_s: 0.1
+# Named lock tensions for stiffness steps (stiffness: {tension_n: firm}). Each lies within every
+# group's [engage_tension_n, max_tension_n]:
+#   soft   15 N: above engage (10 N), so the rings stay meshed, but below lock_tension_min_n
+#                (30 N): a soft group yields to contact (lever model: F_th = 0.6 T = 9 N for the
+#                paper's unit) and no other joint of its chain may move meanwhile.
+#   medium 30 N: the paper's lowest push-test tension (thresholds measured 14-19 N).
+#   firm   50 N: the paper's highest push-test tension (thresholds 28-33 N) and the 50 N per
+#                segment of its multi-segment stiffness experiments.
+stiffness_presets_n: {soft: 15, medium: 30, firm: 50}
 chains:
   - name: bench
     unit_defaults: {length_mm: 30, beta_deg: 30, teeth: 10, youngs_modulus_mpa: 100,

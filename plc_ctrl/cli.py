@@ -27,8 +27,22 @@ def _cmd_check_task(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"plc: {e}", file=sys.stderr)
         return 2
-    out = {"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True}
-    print(json.dumps(out) if args.json else f"{args.task}: ok: {len(task.goals)} steps, {task.joint_moves} joint moves")
+    out = {"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True,
+           "plan": [p.as_dict() for p in task.plan]}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"{args.task}: ok: {len(task.goals)} steps, {task.joint_moves} joint moves")
+    for p in task.plan:
+        line = f"  {p.where} {p.kind}"
+        if p.moves:
+            line += ": " + ", ".join(f"joint {j} {d:+d} teeth" for j, d in p.moves)
+        if p.tension_n:
+            line += ": " + ", ".join(f"{g} → {t if isinstance(t, str) else f'{t:g} N'} ({p.duration_s[g]:.2f} s)"
+                                     for g, t in p.tension_n.items())
+        if p.uncertain_after:
+            line += f"; uncertain after: joints {list(p.uncertain_after)}"
+        print(line)
     return 0
 
 

@@ -151,6 +151,9 @@ class SafetyConfig:
     free_tension_n: float  # below this measured tension a tendon counts as released
     stop_timeout_s: float = 1.0  # at stop, how long to wait for every node to report PRE_OPERATIONAL
     journal_timeout_s: float = 2.0  # how long a move waits for its in_motion record to be on disk
+    overload_safety_factor: float = 1.25  # a declared load must stay this far below a joint's threshold
+    tendon_tracking_tolerance_mm: float = 0.5  # measured actuator position vs. command, beyond the lag
+    tipping_deadband_n: float = 1.0  # a locked tendon's tension rise above this means a ring is tipping
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ class RobotConfig:
     bus: BusConfig
     safety: SafetyConfig
     chains: tuple[ChainConfig, ...]
+    stiffness_presets_n: tuple[tuple[str, float], ...] = ()  # name → lock tension, N (config order)
 
     @property
     def period_s(self) -> float:
@@ -189,6 +193,18 @@ class RobotConfig:
     @property
     def groups(self) -> tuple[TendonGroupConfig, ...]:
         return tuple(g for c in self.chains for g in c.groups)
+
+    def group(self, name: str) -> TendonGroupConfig:
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+    def chain_of_group(self, name: str) -> "ChainConfig":
+        for c in self.chains:
+            if any(g.name == name for g in c.groups):
+                return c
+        raise KeyError(name)
 
     @property
     def node_ids(self) -> tuple[int, ...]:
@@ -522,6 +538,9 @@ def _read_safety(r: _Reader) -> SafetyConfig:
         free_tension_n=r.number("free_tension_n", 0.5, lo=0, lo_open=True),
         stop_timeout_s=r.number("stop_timeout_s", 1.0, lo=0, lo_open=True, hi=60),
         journal_timeout_s=r.number("journal_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
+        overload_safety_factor=r.number("overload_safety_factor", 1.25, lo=1, hi=10),
+        tendon_tracking_tolerance_mm=r.number("tendon_tracking_tolerance_mm", 0.5, lo=0, lo_open=True, hi=10),
+        tipping_deadband_n=r.number("tipping_deadband_n", 1.0, lo=0, lo_open=True, hi=50),
     )
     r.finish()
     return s
@@ -548,6 +567,7 @@ def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
     if not chains_raw:
         r.fail("must list at least one chain", "chains")
     chains = [_read_chain(r.item("chains", i, c)) for i, c in enumerate(chains_raw)]
+    presets = _read_presets(r, chains)
     r.finish()
     seen_chain: dict[str, int] = {}
     for i, c in enumerate(chains):
@@ -565,7 +585,30 @@ def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
     if bus.node_watchdog_s < 3.0 / rate:
         r.fail(f"must be at least three control periods ({_fmt(3.0 / rate)} s at {_fmt(rate)} Hz), "
                f"got {_fmt(bus.node_watchdog_s)}", "bus.node_watchdog_s")
-    return RobotConfig(path=path, name=name, control_rate_hz=rate, bus=bus, safety=safety, chains=tuple(chains))
+    return RobotConfig(path=path, name=name, control_rate_hz=rate, bus=bus, safety=safety, chains=tuple(chains),
+                       stiffness_presets_n=presets)
+
+
+RESERVED_TENSIONS = ("slack", "auto")  # tension_n words a task may use besides preset names
+
+
+def _read_presets(r: _Reader, chains: list[ChainConfig]) -> tuple[tuple[str, float], ...]:
+    """Named lock tensions a task can ask for (``stiffness: {tension_n: firm}``); each must suit
+    every tendon group of the robot: at or above its engage tension, at or below its maximum."""
+    if not r.has("stiffness_presets_n"):
+        r.used.add("stiffness_presets_n")
+        return ()
+    pr = r.child("stiffness_presets_n")
+    groups = [g for c in chains for g in c.groups]
+    lo = max(g.engage_tension_n for g in groups)
+    hi = min(g.max_tension_n for g in groups)
+    out = []
+    for name in list(pr.data):
+        if not isinstance(name, str) or not name.isidentifier() or name in RESERVED_TENSIONS:
+            pr.fail(f"preset names must be words other than {' and '.join(RESERVED_TENSIONS)}, got {name!r}")
+        out.append((name, pr.number(name, lo=lo, hi=hi)))
+    pr.finish()
+    return tuple(out)
 
 
 def _check_node_ids(r: _Reader, chains: list[ChainConfig]) -> None:

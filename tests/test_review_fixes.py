@@ -32,7 +32,7 @@ def test_start_with_a_half_tight_tendon_relocks_it():
     session.close()
     assert r["state"] == "STOPPED", r["fault"]
     assert r["joint_states"]["1"] == ["LOCKED", "FREE", "LOCKING", "LOCKED"]
-    assert session.sim.nodes[1].tension_n == pytest.approx(40.0)
+    assert session.sim.nodes[1].tension_n == pytest.approx(40.0, abs=0.4)  # relocked at its lock tension
 
 
 def test_a_clear_sent_before_a_fault_does_not_clear_it():
@@ -58,9 +58,12 @@ def test_a_reading_above_the_tension_limit_does_not_crash_the_move():
     session.submit([MoveJoint("arm", 2, math.radians(36))])
     r = run_lockstep(session, 20.0)
     session.close()
-    # the host plans down from the reading it has; the move completes
-    assert r["state"] == "STOPPED" and "internal error" not in str(r["fault"])
-    assert_angles_equal(r["q_deg_true"], [0, 36, 0, 0, 0])
+    # a reading 1.2 mm off the commanded hold: the actuator does not follow → a clean fault
+    # before anything moves (never an internal error), and that group's joint is not trusted
+    assert r["state"] == "FAULT" and "internal error" not in str(r["fault"])
+    assert "tendon 'j2': actuator at" in r["fault"] and "stuck actuator" in r["fault"]
+    assert r["uncertain_joints"] == [2]
+    assert_angles_equal(r["q_deg_true"], [0, 0, 0, 0, 0])
 
 
 def test_stop_between_moves_aborts_the_goal_and_says_so():
@@ -232,7 +235,8 @@ def test_status_frames_encode_whatever_the_sensor_says():
     session.submit([Wait(1.0)])
     r = run_lockstep(session, 5.0)  # the readings saturate at the frame's range; no exception
     session.close()
-    assert r["sim_s"] > 1.0 and "internal error" not in str(r["fault"])
+    assert r["sim_s"] > 0.5 and "internal error" not in str(r["fault"])
+    assert r["state"] == "FAULT"  # an actuator 8 m from its command is not followed: a clean fault
     assert session.controller.nodes[1].status["position_mm"] == pytest.approx(8388.607)
 
 

@@ -90,7 +90,9 @@ def _run_logged(session, goals, max_s=10.0):
     return r, log
 
 
-def test_host_warns_of_overload_while_the_chain_is_locked():
+def test_host_reports_rings_tipping_while_the_chain_is_still():
+    """The detective model: a locked tendon's tension above what its position explains is a ring
+    tipped open; a lift of a tooth height or more means its teeth may have let go."""
     from plc_ctrl.control.controller import Wait
 
     cfg = load_config(config_path("five_unit_arm.yaml"))
@@ -98,25 +100,31 @@ def test_host_warns_of_overload_while_the_chain_is_locked():
     session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0), ((0.5, 0.0), (0.6, 1.0), (1.5, 1.0), (1.6, 0.0))))
     r, log = _run_logged(session, [Wait(2.5)])
     assert r["state"] == "STOPPED" and r["goals_done"] == 1
-    over = [e for e in log if e["event"] == "tendon_overload"]
-    assert {e["group"] for e in over} == {"j1", "j2", "j3"}  # the joints the lever model opens
-    assert all(e["tension_n"] > e["locked_tension_n"] + 3 for e in over)
-    cleared = {e["group"] for e in log if e["event"] == "tendon_overload_cleared"}
-    assert cleared == {"j1", "j2", "j3"}  # the load went, the tendons relaxed
+    tipping = [e for e in log if e["event"] == "ring_tipping"]
+    assert {e["group"] for e in tipping} == {"j1", "j2", "j3"}  # the joints the lever model opens
+    assert all(e["rise_n"] > cfg.safety.tipping_deadband_n and e["moment_nmm"] > 480.0 for e in tipping)
+    skipped = {e["group"] for e in log if e["event"] == "teeth_may_have_skipped"}
+    assert skipped == {"j1", "j2", "j3"}  # lifted past the tooth height: they may have turned
+    assert {e["group"] for e in log if e["event"] == "ring_tipping_cleared"} == {"j1", "j2", "j3"}
     assert r["stats"]["overloads"] == 3
+    # honest, never wrong: the joints that may have moved are uncertain, the others are right
+    assert r["uncertain_joints"] == [1, 2, 3]
+    assert all(r["uncertain_reasons"][str(j)].startswith("teeth may have skipped") for j in (1, 2, 3))
+    assert_angles_equal(r["q_deg_estimated"][3:], r["q_deg_true"][3:])
 
 
-def test_overload_of_another_group_during_a_move_faults_and_holds():
+def test_tipping_of_another_group_during_a_move_faults_and_holds():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     session = Session(cfg, SessionOptions())
     session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0), ((0.5, 0.0), (0.6, 1.0), (9.0, 1.0))))
     r, log = _run_logged(session, [MoveJoint("arm", 5, math.radians(144))])
     assert r["state"] == "FAULT"
-    assert "overloaded while joint 5 is free" in r["fault"]
+    assert "ring tipping while joint 5 is free" in r["fault"]
     assert r["goals_failed"] == 1
+    assert 5 in r["uncertain_joints"]  # it was turning when the fault held it
 
 
-def test_overloaded_group_blocks_the_next_move():
+def test_a_tipping_group_blocks_the_next_move():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     session = Session(cfg, SessionOptions())
     session.sim.chains["arm"].loads.append(ExternalLoad("arm", (0.0, 0.0, -10.0)))
@@ -124,8 +132,9 @@ def test_overloaded_group_blocks_the_next_move():
     r = run_lockstep(session, 10.0)
     session.close()
     assert r["state"] == "FAULT"
-    assert "cannot move joint 5: group 'j1' is overloaded" in r["fault"]
+    assert "cannot move joint 5: group 'j1' has a ring tipping under a load" in r["fault"]
     assert r["sim"]["ambiguous_shaft_moves"] == 0  # it never turned the shaft with two joints free
+    assert r["uncertain_joints"] == [1, 2, 3] and r["q_deg_true"][3:] == r["q_deg_estimated"][3:]
 
 
 def test_screw_seats_and_stalls_the_shaft():
@@ -170,13 +179,16 @@ def test_scenario_node_dropout_latches_fault_naming_the_node(capsys):
     assert r["injected"]["silenced"] > 0
 
 
-def test_scenario_gripper_bottle_warns_of_overload(capsys):
+def test_scenario_gripper_bottle_reports_tipping(capsys):
     rc, r = _plcd_json(capsys, "--config", str(config_path("gripper.yaml")), "--sim",
                        "--run", str(CONFIG_DIR / "tasks" / "gripper_fingertip.yaml"),
                        "--scenario", str(SCENARIOS / "gripper_bottle.yaml"))
     assert rc == 0 and r["state"] == "STOPPED"
-    assert r["stats"]["overloads"] >= 1
-    assert r["sim_s"] >= 3.5  # the scenario's duration, not just the task's
+    assert r["stats"]["overloads"] >= 2  # a proximal ring of each finger
+    assert r["sim_s"] >= 4.0  # the scenario's duration, not just the task's
+    for chain in ("left", "right"):  # tipped, not lifted clear: every estimate stays known and right
+        assert r["uncertain_joints"][chain] == []
+        assert_angles_equal(r["q_deg_estimated"][chain], r["q_deg_true"][chain])
 
 
 def test_scenario_pipe_wall_push_below_threshold_stays_firm(capsys):

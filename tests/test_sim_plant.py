@@ -125,12 +125,17 @@ def test_tension_bias_below_engage_is_a_fault():
     assert r["state"] == "FAULT" and "group 'j4': lost tension while locked" in r["fault"]
 
 
-def test_stuck_actuator_release_times_out():
+def test_stuck_actuator_is_caught_by_its_tracking_error():
+    """The actuator does not follow the release ramp: its measured position departs from the
+    command, a fault long before the release timeout, whatever its load cell says."""
     cfg = arm()
     r, _ = run_with_faults(cfg, [MoveJoint("arm", 2, math.radians(36))],
                            [PlantFault("stuck_actuator", start_s=0.0, node=2)])
     assert r["state"] == "FAULT"
-    assert "joint 2: tendon 'j2' did not release" in r["fault"]
+    assert "tendon 'j2': actuator at 4.00 mm, commanded" in r["fault"] and "stuck actuator" in r["fault"]
+    assert r["sim_s"] < 0.6  # the release began at ~0.2 s; its timeout would be seconds later
+    assert_angles_equal(r["q_deg_true"], [0, 0, 0, 0, 0])
+    assert r["uncertain_joints"] == [2]
 
 
 def test_jammed_joint_stalls_the_shaft_and_faults():

@@ -28,8 +28,9 @@ from .goals import Executor, executor_for
 from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, Wait
 from .nodes import NodeMonitor, NodeSupervisor, fault_names
 from .overload import TendonWatch
+from .planner import moves_hold_problem, programmed_hold_problem
 from .states import JointModel, RobotModel, begin_trigger, make_joint_machine, make_robot_machine, phase_trigger
-from .tendons import TendonDriver
+from .tendons import TendonDriver, tension_tolerance_n
 
 __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLoad", "NodeMonitor"]
 
@@ -203,7 +204,7 @@ class Controller:
                 return
             owner = self._group_of_node.get(mon.node_id)
             if owner is not None:
-                self.watch.on_sample(owner[1], float(msg.signals["tension_n"]))
+                self.watch.on_sample(owner[1], float(msg.signals["tension_n"]), float(msg.signals["position_mm"]))
         # frames from other hosts (setpoints, commands) are not ours to act on
 
     # -- faults ------------------------------------------------------------------------------
@@ -360,13 +361,14 @@ class Controller:
 
     def _prepare_done(self, now_s: float) -> bool:
         for name, (c, g) in list(self._prepare.items()):
-            drv = self.tendons[name]
-            if drv.ramp_done(now_s) and drv.lock_reached(self.tension(g)):
+            progress = self.advance_lock(c, g, now_s, self._phase_start_s)
+            if progress == "locked":
                 del self._prepare[name]
+                if not self.verify_meshed(c, g, now_s):
+                    return False
                 self.commit_lock(c, g, now_s)
-            elif now_s - self._phase_start_s > drv.ramp_duration_s() + self.cfg.safety.lock_timeout_s:
-                self.fault(f"chain {c.name!r} group {g.name!r}: did not lock at start-up "
-                           f"(tension {self.tension(g):.1f} N < {g.lock_tension_min_n:g} N)")
+            elif progress not in ("locking", "settling"):
+                self.fault(f"did not lock at start-up: {progress}")
                 return False
         return not self._prepare
 
@@ -450,28 +452,108 @@ class Controller:
     def shaft_angle(self, chain: ChainConfig) -> float:
         return float(self.nodes[chain.shaft.node_id].status.get("angle_rad", 0.0))
 
+    def programmed_tensions(self) -> dict[str, float]:
+        """Group → the tension it is programmed to hold (0 for a slack group)."""
+        return {n: (0.0 if d.slack else d.target_tension_n) for n, d in self.tendons.items()}
+
+    def programmed_tensions_or_slack(self) -> dict[str, float | str]:
+        return {n: ("slack" if d.slack else d.target_tension_n) for n, d in self.tendons.items()}
+
+    def holding_groups(self, chain: ChainConfig) -> set[str]:
+        """The chain's groups whose rings are meshed (any programmed tension; not slack)."""
+        return {g.name for g in chain.groups if not self.tendons[g.name].slack}
+
+    def why_moves_refused(self, chain: ChainConfig, moves: list) -> str | None:
+        """Why a plan may not run as programmed: every group but the moving one must hold."""
+        return moves_hold_problem(chain, moves, self.programmed_tensions_or_slack())
+
     def why_group_not_holding(self, chain: ChainConfig, g: TendonGroupConfig) -> str | None:
         """Why a group does not count as locked while another joint of its chain moves (None: it holds)."""
+        why = programmed_hold_problem(g, self.programmed_tensions_or_slack()[g.name])
+        if why:
+            return why
         t = self.tension(g)
         if t < g.lock_tension_min_n:
             return f"group {g.name!r} is not locked (tension {t:.1f} N < {g.lock_tension_min_n:g} N)"
         if self.watch.overloaded(g):
-            # an overloaded ring may be tipped clear of its teeth: releasing another joint
-            # would leave two free and the shaft would turn the wrong one
-            return f"group {g.name!r} is overloaded (tension {t:.1f} N > locked {g.locked_tension_n:g} N)"
+            # a tipping ring may be lifted clear of its teeth: releasing another joint would
+            # leave two free and the shaft would turn the wrong one
+            return f"group {g.name!r} has a ring tipping under a load (tension {t:.1f} N)"
         return None
 
     def release_group(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
+        self.watch.restart(g)
         self.tendons[g.name].start_release(now_s, self.tendon_position(g))
         for j in g.joints:
-            self.joints[(chain.name, j)].release()  # type: ignore[attr-defined]
+            jm = self.joints[(chain.name, j)]
+            if jm.state == "LOCKED":  # type: ignore[attr-defined]  # (a slack group's joints are free already)
+                jm.release()  # type: ignore[attr-defined]
 
     def lock_group(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
-        self.tendons[g.name].start_lock(now_s, self.tendon_position(g))
+        self.watch.restart(g)
+        self.tendons[g.name].start_lock(now_s, self.tension(g))
         for j in g.joints:
             jm = self.joints[(chain.name, j)]
             if jm.state not in ("LOCKED", "LOCKING"):  # type: ignore[attr-defined]
                 jm.lock()  # type: ignore[attr-defined]
+
+    def advance_lock(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float, since_s: float) -> str:
+        """One tick of a lock begun with ``lock_group`` at ``since_s``: "locking" while the tension
+        ramps, "settling" once it is reached and the actuator holds where it stands (two fresh
+        status samples), "locked" when they confirm it; a fault reason when it does not happen."""
+        drv, mon = self.tendons[g.name], self.nodes[g.node_id]
+        t = self.tension(g)
+        if drv.ramp_kind == "lock":
+            if drv.ramp_done(now_s) and drv.lock_reached(t):
+                pos = self.tendon_position(g)
+                drv.hold(pos if pos is not None else drv.expected_position_mm(t))
+                drv.settle_from = mon.samples
+                return "settling"
+            if now_s - since_s > drv.ramp_duration_s() + self.cfg.safety.lock_timeout_s:
+                return (f"chain {chain.name!r}: tendon {g.name!r} did not reach {drv.target_tension_n:g} N "
+                        f"(tension {t:.1f} N)")
+            return "locking"
+        if mon.samples - drv.settle_from < 2:
+            return "settling"
+        if t < min(g.engage_tension_n, drv.target_tension_n - tension_tolerance_n(drv)):
+            return f"chain {chain.name!r}: tendon {g.name!r} did not hold its lock (tension {t:.1f} N)"
+        return "locked"
+
+    def verify_meshed(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> bool:
+        """After a lock: does the tendon sit where meshed rings put it at this tension? Short by
+        about a tooth height per ring: a ring sits tooth on tooth (its joints become uncertain,
+        and the watch sees the group as not holding). Short by more than all its rings could
+        explain: the position and the tension disagree — a stuck actuator or a lying load cell —
+        which is a fault. False when it faulted."""
+        pos = self.tendon_position(g)
+        if pos is None:
+            return True
+        t = self.tension(g)
+        drv = self.tendons[g.name]
+        short_mm = drv.expected_position_mm(t) - pos
+        h = self.watch.tooth_height_mm(g)
+        limit_mm = len(g.joints) * h + self.cfg.safety.tendon_tracking_tolerance_mm
+        if short_mm > limit_mm:
+            self.doubt(chain.name, g.joints, f"tendon {g.name!r} position and tension disagree", now_s)
+            self.fault(f"chain {chain.name!r} tendon {g.name!r}: at {pos:.2f} mm it reads {t:.1f} N, which meshed "
+                       f"rings give at {drv.expected_position_mm(t):.2f} mm: {short_mm:.2f} mm short, more than "
+                       f"its rings' tooth height explains ({limit_mm:.2f} mm): a stuck actuator or a lying load cell?")
+            return False
+        if short_mm > 0.5 * h:
+            reason = (f"relocked tooth on tooth: tendon {g.name!r} {short_mm:.2f} mm short of its meshed position "
+                      f"at {t:.1f} N")
+            self.doubt(chain.name, g.joints, reason, now_s)
+            self.event("relock_tooth_on_tooth", level="warning", chain=chain.name, group=g.name,
+                       joints=list(g.joints), short_mm=round(short_mm, 3), tension_n=round(t, 2))
+        return True
+
+    def doubt(self, chain: str, joints, reason: str, now_s: float) -> list[int]:
+        """Make joints uncertain, say so, and journal it."""
+        newly = self.estimate.doubt(chain, joints, reason, now_s)
+        if newly:
+            self.event("joint_uncertain", level="warning", chain=chain, joints=newly, reason=reason)
+            self.journal("uncertain")
+        return newly
 
     def commit_lock(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> dict[int, int]:
         """The group's joints are locked: their estimates snap to a tooth, and the step is committed."""
@@ -534,8 +616,9 @@ class Controller:
                     self.stats["clamped_setpoints"] += 1
                     self.event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
                 mode = Mode.HOLD if self.holding else drv.mode
+                tension = round(drv.tension_n, 2) if mode == Mode.TENSION else 0.0
                 out.append(encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(mode),
-                                  counter=counter, tension_n=0.0))
+                                  counter=counter, tension_n=tension))
             shaft = self.shaft_cmd_rad.get(c.name)
             if shaft is None:
                 continue

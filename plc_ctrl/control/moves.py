@@ -6,9 +6,10 @@
   position until the measured tension is below ``safety.free_tension_n``.
 - ROTATE: the shaft turns by the planned (shortest) multiple of a tooth while the joint is dead
   reckoned from the *measured* shaft angle.
-- LOCK: the group is pulled back to the tension it had before the move.
-- VERIFY: the lock holds; the estimate snaps to its tooth, which must be the planned one; the
-  joint leaves ``in_motion`` and the step is committed (journaled).
+- LOCK: the group is pulled back, in TENSION mode, to the tension it had before the move.
+- VERIFY: the actuator holds where the tension was reached and two fresh status samples confirm
+  the lock; the estimate snaps to its tooth, which must be the planned one; the joint leaves
+  ``in_motion`` and the step is committed (journaled).
 """
 
 from __future__ import annotations
@@ -81,6 +82,15 @@ class JointMover:
     def tick(self, now_s: float) -> None:
         getattr(self, f"_tick_{self.phase.lower()}")(now_s)
 
+    def on_fault(self, now_s: float) -> None:
+        """A fault mid-move: once the tendon has begun to let go, the joint may have turned unseen.
+        Its dead-reckoned angle stays as the guess."""
+        if not self.released:
+            return
+        mv = self.move
+        reason = f"fault during its move ({self.phase.lower()} phase): its angle is dead-reckoned up to the fault"
+        self.ctl.doubt(mv.chain, self.group.joints, reason, now_s)
+
     # -- phases --------------------------------------------------------------------------------
     def _tick_release(self, now_s: float) -> None:
         ctl, mv, group, chain = self.ctl, self.move, self.group, self.chain
@@ -100,7 +110,9 @@ class JointMover:
         elapsed = now_s - self.phase_start_s
         if drv.ramp_done(now_s) and ctl.tension(group) < sfty.free_tension_n:
             for j in group.joints:
-                ctl.joints[(chain.name, j)].freed()  # type: ignore[attr-defined]
+                jm = ctl.joints[(chain.name, j)]
+                if jm.state == "LOOSENING":  # type: ignore[attr-defined]
+                    jm.freed()  # type: ignore[attr-defined]
             self._start_rotation(now_s)
         elif elapsed > drv.ramp_duration_s() + sfty.release_timeout_s:
             ctl.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not release "
@@ -137,19 +149,25 @@ class JointMover:
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
     def _tick_lock(self, now_s: float) -> None:
-        ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
-        drv = ctl.tendons[group.name]
-        if drv.ramp_done(now_s) and drv.lock_reached(ctl.tension(group)):
+        progress = self.ctl.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
+        if progress == "settling":
             self._enter("VERIFY", now_s)
-            self._tick_verify(now_s)
-        elif now_s - self.phase_start_s > drv.ramp_duration_s() + ctl.cfg.safety.lock_timeout_s:
-            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not lock "
-                      f"(tension {ctl.tension(group):.1f} N < {group.lock_tension_min_n:g} N)")
+        elif progress != "locking":
+            self.ctl.fault(f"joint {self.move.joint}: {progress}")
 
     def _tick_verify(self, now_s: float) -> None:
         ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
+        progress = ctl.advance_lock(chain, group, now_s, self.phase_start_s)
+        if progress == "settling":
+            return
+        if progress != "locked":
+            ctl.fault(f"joint {mv.joint}: {progress}")
+            return
+        if not ctl.verify_meshed(chain, group, now_s):
+            return
         teeth = ctl.commit_lock(chain, group, now_s)
         self.done = True
         if teeth[mv.joint] != mv.to_tooth:
+            ctl.doubt(chain.name, [mv.joint], f"relocked at tooth {teeth[mv.joint]}, planned {mv.to_tooth}", now_s)
             ctl.fault(f"chain {chain.name!r} joint {mv.joint}: relocked at tooth {teeth[mv.joint]} "
                       f"({teeth[mv.joint] * 360 / chain.teeth:g}°), expected tooth {mv.to_tooth}")

@@ -62,6 +62,7 @@ class NodeMonitor:
     status_counter: int | None = None
     counter_gaps: int = 0
     stale_frames: int = 0  # repeats and late copies of status frames, dropped
+    samples: int = 0  # status frames taken (fresh ones)
     identify: dict[str, int] | None = None  # the node's Identify: protocol, kind, DBC hash
     cleared_at_start: bool = False
     identify_asked_s: float = -math.inf
@@ -89,6 +90,7 @@ class NodeMonitor:
         self.status_counter = c
         self.status = signals
         self.last_status_s = now_s
+        self.samples += 1
         return True
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plc_ctrl.config import ChainConfig
+from plc_ctrl.config import ChainConfig, TendonGroupConfig
 
 
 class PlanError(ValueError):
@@ -48,6 +48,30 @@ def angle_to_tooth(q_rad: float, teeth: int, tolerance_rad: float = 1e-6) -> int
     if abs(k - round(k)) * step > tolerance_rad:
         raise PlanError(f"{math.degrees(q_rad):g}° is not a multiple of {360 / teeth:g}° (a tooth)")
     return int(round(k)) % teeth
+
+
+def programmed_hold_problem(g: TendonGroupConfig, tension: float | str) -> str | None:
+    """Why a group programmed to ``tension`` (N, or "slack") may not count as locked while
+    another joint of its chain moves (invariant 9), or None."""
+    if tension == "slack":
+        return f"group {g.name!r} is slack: stiffen it first (stiffness: {{tension_n: …}})"
+    if float(tension) < g.lock_tension_min_n:
+        return (f"group {g.name!r} is soft ({float(tension):g} N < its lock_tension_min_n "
+                f"{g.lock_tension_min_n:g} N): stiffen it first")
+    return None
+
+
+def moves_hold_problem(chain: ChainConfig, moves: list[JointMove], programmed: dict[str, float | str]) -> str | None:
+    """Why a plan may not run with the groups as programmed: while a joint moves, every other
+    group of its chain must hold."""
+    for mv in moves:
+        own = chain.group_of_joint(mv.joint).name
+        for g in chain.groups:
+            if g.name != own:
+                why = programmed_hold_problem(g, programmed[g.name])
+                if why:
+                    return f"chain {chain.name!r}: cannot move joint {mv.joint}: {why}"
+    return None
 
 
 def plan_reconfiguration(chain: ChainConfig, from_teeth: list[int], to_teeth: list[int]) -> list[JointMove]:

@@ -88,6 +88,8 @@ __all__ = [
     "required_tension_n",
     "required_joint_tensions_n",
     "required_group_tensions_n",
+    "load_moments_nmm",
+    "ring_lift_mm",
     "loosening_rotational_stiffness_nmm_per_rad",
     "force_deflection_n",
     "deflection_mm",
@@ -343,6 +345,51 @@ def required_group_tensions_n(geometry: ChainGeometry, q_rad, force_n, direction
     """Per tendon group (in ``geometry.joint_groups`` order): the max over its joints."""
     t = required_joint_tensions_n(geometry, q_rad, force_n, direction, safety_factor)
     return np.stack([t[..., list(g)].max(axis=-1) for g in geometry.joint_groups], axis=-1)
+
+
+def load_moments_nmm(geometry: ChainGeometry, q_rad, force_n, unit: int = 0, offset_mm=(0.0, 0.0, 0.0)):
+    """The moments one load puts on every joint: ``(opening, axial)``, each (..., n) N·mm.
+
+    The force (base frame, N) acts at the exit of unit ``unit`` (0: the tool tip) plus
+    ``offset_mm`` in that unit's exit frame. ``opening`` is the load's moment about the worst
+    fulcrum of each joint's ring, ``|F| max(0, |(l x u)_xy| + r u_z)`` (the lever model, vector
+    form: it opens the joint when it beats ``2 r T``); ``axial`` the moment about the joint's
+    axis (carried by the teeth while meshed). Joints distal to the load point carry none of it.
+    Vectorised over configurations ``q_rad`` (..., n).
+    """
+    q = np.asarray(q_rad, float)
+    Rf, pf = chain_frames(q, geometry.length_mm, geometry.beta_rad)
+    n = geometry.n
+    k = n if int(unit) == 0 else int(unit)
+    if not 1 <= k <= n:
+        raise ValueError(f"{geometry.name}: load unit must be 0 (the tool tip) or 1..{n}, got {unit}")
+    offset = np.asarray(offset_mm, float) + (geometry.tool_mm if int(unit) == 0 else 0.0)
+    point = pf[..., k, :] + np.einsum("...ij,j->...i", Rf[..., k, :, :], offset)
+    f = np.asarray(force_n, float).reshape(3)
+    mag = float(np.linalg.norm(f))
+    shape = q.shape[:-1] + (n,)
+    if mag == 0.0:
+        return np.zeros(shape), np.zeros(shape)
+    Rj, oj = Rf[..., :n, :, :], pf[..., :n, :]  # joint j (0-based) sits in frame j: exit of unit j-1
+    lever = np.einsum("...nji,...nj->...ni", Rj, point[..., None, :] - oj)
+    u_loc = np.einsum("...nji,j->...ni", Rj, f / mag)
+    loaded = np.arange(n) < k
+    opening = np.where(loaded, mag * np.clip(opening_lever_mm(lever, u_loc, geometry.fulcrum_mm), 0.0, None), 0.0)
+    axial = np.where(loaded, np.cross(lever, u_loc * mag)[..., 2], 0.0)
+    return opening, axial
+
+
+def ring_lift_mm(geometry: ChainGeometry, tension_rise_n):
+    """How far an opened ring's far edge has lifted, from its tendon's tension rise (mm).
+
+    The loosening model: a joint tipped open by ``theta`` stretches its tendon legs, which the
+    position-held actuator reads as a rise ``k_t r theta`` (``k_t`` one leg's stiffness, ``r``
+    the fulcrum radius); the ring's edge opposite the fulcrum lifts ``2 r theta``. So the lift is
+    ``2 rise / k_t``, whatever the tension. For a group serving several joints the rise is the sum
+    over its opened joints: the value is then the most any one of them can have lifted.
+    """
+    rise = np.clip(np.asarray(tension_rise_n, float), 0.0, None)
+    return 2.0 * rise / geometry.tendon_stiffness_n_per_mm
 
 
 # =========================================================================== loosening

@@ -20,8 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plc_ctrl.model.kinematics import chain_frames
-from plc_ctrl.model.stiffness import loosening_rotational_stiffness_nmm_per_rad, opening_lever_mm
+from plc_ctrl.model.stiffness import load_moments_nmm, loosening_rotational_stiffness_nmm_per_rad
 
 SLIP_RATE_RAD_S = 3.0  # how fast a lifted joint spins under a moment about its axis (damped)
 
@@ -70,44 +69,25 @@ class LoadState:
     slips: list[tuple[float, int, int]] = field(default_factory=list)  # (t, joint, teeth)
 
 
-def load_point_and_force(geometry, q_rad: np.ndarray, loads: list[ExternalLoad], now_s: float):
-    """Frames of the chain, and per load its world point, force and the last joint it loads."""
-    R, p = chain_frames(q_rad, geometry.length_mm, geometry.beta_rad)
-    n = geometry.n
-    out = []
-    for ld in loads:
-        s = ld.scale(now_s)
-        if s == 0.0:
-            continue
-        k = n if ld.unit == 0 else ld.unit
-        offset = np.asarray(ld.offset_mm, float) + (geometry.tool_mm if ld.unit == 0 else 0.0)
-        point = p[k] + R[k] @ offset
-        out.append((point, s * np.asarray(ld.force_n, float), k))
-    return R, p, out
-
-
 def joint_loads(geometry, q_rad: np.ndarray, engaged: np.ndarray, tension_n: np.ndarray,
                 loads: list[ExternalLoad], now_s: float) -> LoadState:
     """The lever model for every joint under the active loads (vectorised over joints)."""
     n = geometry.n
-    opening = np.zeros(n)
-    rise = np.zeros(n)
-    axial = np.zeros(n)
-    R, p, active = load_point_and_force(geometry, q_rad, loads, now_s)
-    if not active:
-        return LoadState(opening, rise, axial, np.zeros(n, bool))
-    r = geometry.fulcrum_mm
     moment_open = np.zeros(n)
-    for point, force, k in active:  # a few loads; the joints are vectorised
-        mag = float(np.linalg.norm(force))
-        if mag == 0.0:
+    axial = np.zeros(n)
+    active = False
+    for ld in loads:  # a few loads; the joints are vectorised
+        s = ld.scale(now_s)
+        if s == 0.0:
             continue
-        Rj, oj = R[:n], p[:n]  # joint j (0-based) sits in frame j: exit of unit j-1
-        lever = np.einsum("nji,nj->ni", Rj, point - oj)
-        u_loc = np.einsum("nji,j->ni", Rj, force / mag)
-        loaded = np.arange(n) < k  # joints distal to the load point carry none of it
-        moment_open += np.where(loaded, mag * np.clip(opening_lever_mm(lever, u_loc, r), 0.0, None), 0.0)
-        axial += np.where(loaded, np.cross(lever, u_loc * mag)[:, 2], 0.0)
+        active = True
+        opening_nmm, axial_nmm = load_moments_nmm(geometry, q_rad, s * np.asarray(ld.force_n, float), ld.unit,
+                                                  ld.offset_mm)
+        moment_open += opening_nmm
+        axial += axial_nmm
+    if not active:
+        return LoadState(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n, bool))
+    r = geometry.fulcrum_mm
     k_rot = loosening_rotational_stiffness_nmm_per_rad(geometry, tension_n)
     excess = moment_open - 2.0 * r * tension_n
     opening = np.where(engaged & (excess > 0), excess / k_rot, 0.0)

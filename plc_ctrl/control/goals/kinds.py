@@ -54,13 +54,66 @@ class MoveJoint:
 
 
 @dataclass(frozen=True)
+class RotateJoint:
+    """Turn one joint by a relative angle (a multiple of a tooth). Allowed on an uncertain joint:
+    the turn is counted from its guess, and it stays uncertain."""
+
+    chain: str
+    joint: int
+    delta_rad: float
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+
+@dataclass(frozen=True)
 class Wait:
     duration_s: float
     where: str = ""
     load: LoadChange = KEEP_LOAD
 
 
-Goal = Union[Reconfigure, MoveJoint, Wait]
+SLACK = "slack"  # tension_n words besides numbers and preset names
+AUTO = "auto"
+
+
+@dataclass(frozen=True)
+class SetStiffness:
+    """Program tendon groups' stiffness: a tension (N), ``slack`` (released: the joints free and
+    compliant) or ``auto`` (the least tension that holds the declared load, × the safety factor,
+    at least the lock tension). ``preset`` names the config preset a number came from."""
+
+    KIND = "stiffness"
+    chain: str
+    groups: tuple[str, ...]
+    tension: float | str
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+    preset: str | None = None
+
+
+@dataclass(frozen=True)
+class SetEstimate:
+    """Someone looked: these joints are at these angles (None: leave that joint as it is)."""
+
+    chain: str
+    q_rad: tuple[float | None, ...]
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+
+@dataclass(frozen=True)
+class Locate:
+    """A measured tool tip (base frame, mm): adopt the one tooth configuration that fits it and
+    every known joint, or list the candidates."""
+
+    chain: str
+    tip_mm: tuple[float, float, float]
+    tolerance_mm: float = 1.0
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+
+Goal = Union[Reconfigure, MoveJoint, RotateJoint, Wait, SetStiffness, SetEstimate, Locate]
 
 
 def goal_kind(goal: object) -> str:

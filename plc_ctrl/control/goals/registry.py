@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .kinds import MoveJoint, Reconfigure, Wait
-from .reconfigure import ReconfigureExecutor
+from .kinds import MoveJoint, Reconfigure, RotateJoint, SetStiffness, Wait
+from .reconfigure import ReconfigureExecutor, TurnExecutor
+from .stiffness import StiffnessExecutor
 from .wait import WaitExecutor
 
 if TYPE_CHECKING:
@@ -15,6 +16,8 @@ if TYPE_CHECKING:
 EXECUTORS: dict[type, type] = {
     Reconfigure: ReconfigureExecutor,
     MoveJoint: ReconfigureExecutor,
+    RotateJoint: TurnExecutor,
+    SetStiffness: StiffnessExecutor,
     Wait: WaitExecutor,
 }
 

@@ -1,0 +1,183 @@
+"""The dry run: a task walked through before anything moves, with the checks the executors make.
+
+Per chain it keeps what the controller will know when each step starts — the expected teeth,
+which joints will be uncertain and why, each group's programmed tension (or slack), the declared
+load — and applies every step with the same pure functions the goal executors call: the
+sequential plan, the hold rule (invariant 9), the lever-model check of every configuration a
+plan passes (and the order that passes it), the stiffness targets. Anything the robot would
+refuse, the dry run refuses, naming the step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from plc_ctrl.config import RobotConfig
+from plc_ctrl.control.estimate import Estimate
+from plc_ctrl.control.goals.kinds import (
+    KEEP_LOAD,
+    SLACK,
+    DeclaredLoad,
+    Locate,
+    MoveJoint,
+    Reconfigure,
+    RotateJoint,
+    SetEstimate,
+    SetStiffness,
+    Wait,
+)
+from plc_ctrl.control.goals.stiffness import StiffnessError, change_duration_s, check_after, resolve_targets
+from plc_ctrl.control.overload import choose_order
+from plc_ctrl.control.planner import JointMove, PlanError, moves_hold_problem, plan_reconfiguration
+
+
+@dataclass(frozen=True)
+class StepPlan:
+    """What the dry run found a step will do."""
+
+    where: str
+    kind: str
+    chain: str | None = None
+    moves: tuple[tuple[int, int], ...] = ()  # (joint, signed teeth), in the order they will run
+    tension_n: dict[str, Any] = field(default_factory=dict)  # stiffness: group → N or "slack"
+    duration_s: dict[str, float] = field(default_factory=dict)  # stiffness: group → ramp time
+    uncertain_after: tuple[int, ...] = ()  # joints uncertain once the step is done
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"where": self.where, "kind": self.kind}
+        if self.chain is not None:
+            out["chain"] = self.chain
+        if self.moves:
+            out["moves"] = [list(m) for m in self.moves]
+        if self.tension_n:
+            out["tension_n"] = self.tension_n
+            out["duration_s"] = self.duration_s
+        if self.uncertain_after:
+            out["uncertain_after"] = list(self.uncertain_after)
+        return out
+
+
+class DryRun:
+    def __init__(self, cfg: RobotConfig, start: Estimate | None = None):
+        self.cfg = cfg
+        est = start if start is not None else Estimate(cfg)
+        self.teeth = {c.name: est.teeth(c.name) for c in cfg.chains}
+        self.doubt: dict[str, dict[int, str]] = {
+            c.name: {j: est.doubts[(c.name, j)].reason for j in est.uncertain_joints(c.name)} for c in cfg.chains}
+        self.located: set[str] = set()  # chains a locate step may have made known (known only at run time)
+        self.tension: dict[str, float | str] = {g.name: g.locked_tension_n for g in cfg.groups}
+        self.load: dict[str, DeclaredLoad] = {}
+
+    # -- the state each step sees ------------------------------------------------------------
+    def _q_rad(self, chain: str) -> np.ndarray:
+        return np.array(self.teeth[chain]) * self.cfg.chain(chain).tooth_rad
+
+    def _why_uncertain(self, chain: str, joints) -> str | None:
+        if chain in self.located:
+            return None  # the locate step before may resolve them; the robot refuses at run time if not
+        for j in sorted(joints):
+            if j in self.doubt[chain]:
+                return f"joint {j} will be uncertain ({self.doubt[chain][j]})"
+        return None
+
+    def _apply_load(self, goal: Any) -> None:
+        load = getattr(goal, "load", KEEP_LOAD)
+        if load is KEEP_LOAD:
+            return
+        chain = getattr(goal, "chain", None)
+        if load is not None:
+            self.load[load.chain] = load
+        elif chain is None:
+            self.load.clear()
+        else:
+            self.load.pop(chain, None)
+
+    # -- one step -------------------------------------------------------------------------------
+    def step(self, kind: str, goal: Any) -> StepPlan:
+        """Apply one step; PlanError with one line (without the step's path) when refused."""
+        self._apply_load(goal)
+        if isinstance(goal, (Reconfigure, MoveJoint, RotateJoint)):
+            return self._moves(kind, goal)
+        if isinstance(goal, SetStiffness):
+            return self._stiffness(kind, goal)
+        if isinstance(goal, SetEstimate):
+            for j, q in enumerate(goal.q_rad, start=1):
+                if q is not None:
+                    self.teeth[goal.chain][j - 1] = int(round(q / self.cfg.chain(goal.chain).tooth_rad))
+                    self.doubt[goal.chain].pop(j, None)
+            return StepPlan(goal.where, kind, goal.chain, uncertain_after=tuple(sorted(self.doubt[goal.chain])))
+        if isinstance(goal, Locate):
+            self.located.add(goal.chain)
+            return StepPlan(goal.where, kind, goal.chain)
+        assert isinstance(goal, Wait)
+        for name in sorted(self.load):  # a load declared for the wait must be held where the chain is
+            self._check_still(name)
+        return StepPlan(goal.where, kind)
+
+    def _check_still(self, chain_name: str) -> None:
+        chain = self.cfg.chain(chain_name)
+        why = check_after(self.cfg, chain, self._q_rad(chain_name), dict(self.tension), self.load.get(chain_name))
+        if why:
+            raise PlanError(why)
+
+    def _moves(self, kind: str, goal: Any) -> StepPlan:
+        chain = self.cfg.chain(goal.chain)
+        teeth = list(self.teeth[chain.name])
+        if isinstance(goal, RotateJoint):
+            group = chain.group_of_joint(goal.joint)
+            if group.is_multi_joint:
+                raise PlanError(f"chain {chain.name!r} joint {goal.joint} is in tendon group {group.name!r} with joints "
+                                f"{list(group.joints)}: they free together, so it cannot be turned on its own")
+            delta = int(round(goal.delta_rad / chain.tooth_rad))
+            moves = [JointMove(chain.name, goal.joint, group.name, teeth[goal.joint - 1], delta, chain.teeth)] if delta else []
+        else:
+            needed = [goal.joint] if isinstance(goal, MoveJoint) else range(1, chain.n_joints + 1)
+            why = self._why_uncertain(chain.name, needed)
+            if why:
+                raise PlanError(f"chain {chain.name!r}: {why}: an absolute target needs its angle "
+                                f"(rotate_joint turns it relatively; set_estimate or locate make it known)")
+            target = list(teeth)
+            if isinstance(goal, MoveJoint):
+                target[goal.joint - 1] = int(round(goal.q_rad / chain.tooth_rad)) % chain.teeth
+            else:
+                target = [int(round(q / chain.tooth_rad)) % chain.teeth for q in goal.q_rad]
+            moves = plan_reconfiguration(chain, teeth, target)
+        why = moves_hold_problem(chain, moves, self.tension)
+        if why:
+            raise PlanError(why)
+        holding = {g.name for g in chain.groups if self.tension[g.name] != SLACK}
+        numeric = {k: (0.0 if v == SLACK else float(v)) for k, v in self.tension.items()}
+        order, over = choose_order(chain, teeth, moves, numeric, holding, self.load.get(chain.name),
+                                   self.cfg.safety.overload_safety_factor)
+        if over is not None:
+            raise PlanError(f"chain {chain.name!r}: {over.describe()}")
+        for mv in order:
+            self.teeth[chain.name][mv.joint - 1] = mv.to_tooth
+        if not moves:
+            self._check_still(chain.name)
+        return StepPlan(goal.where, kind, chain.name, tuple((m.joint, m.delta_teeth) for m in order),
+                        uncertain_after=tuple(sorted(self.doubt[chain.name])))
+
+    def _stiffness(self, kind: str, goal: SetStiffness) -> StepPlan:
+        chain = self.cfg.chain(goal.chain)
+        try:
+            targets = resolve_targets(self.cfg, goal, self._q_rad(chain.name), self.load.get(chain.name))
+        except StiffnessError as e:
+            raise PlanError(f"chain {chain.name!r}: {e}") from None
+        after = dict(self.tension)
+        after.update(targets)
+        why = check_after(self.cfg, chain, self._q_rad(chain.name), after, self.load.get(chain.name))
+        if why:
+            raise PlanError(why)
+        durations = {n: round(change_duration_s(self.cfg.group(n), self.tension[n], t), 3) for n, t in targets.items()}
+        for n, t in targets.items():
+            if t == SLACK:
+                for j in self.cfg.group(n).joints:
+                    self.doubt[chain.name].setdefault(j, f"group {n!r} made slack (compliant)")
+            self.tension[n] = t
+        return StepPlan(goal.where, kind, chain.name, tension_n=dict(targets), duration_s=durations,
+                        uncertain_after=tuple(sorted(self.doubt[chain.name])))
+

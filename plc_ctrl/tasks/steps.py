@@ -1,0 +1,196 @@
+"""Task steps → goals: the schema of every step kind, strictly read.
+
+Each step is a mapping with one key, the kind; its body names the chain (optional when the robot
+has one) and the kind's fields, and may declare the load expected while it runs and after it
+(``load: {force_n: [fx, fy, fz], unit: K, offset_mm: [x, y, z]}``, or ``load: none``). Errors
+name the file and the key path: ``task.yaml: steps[1].stiffness.tension_n: …``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+from plc_ctrl.config import RESERVED_TENSIONS, ChainConfig, ConfigError, RobotConfig, _Reader
+from plc_ctrl.control.goals.kinds import (
+    AUTO,
+    KEEP_LOAD,
+    SLACK,
+    DeclaredLoad,
+    Goal,
+    Locate,
+    MoveJoint,
+    Reconfigure,
+    RotateJoint,
+    SetEstimate,
+    SetStiffness,
+    Wait,
+)
+from plc_ctrl.control.planner import PlanError, angle_to_tooth
+
+MAX_FORCE_N = 10_000.0
+MAX_LENGTH_MM = 10_000.0
+MAX_TURN_DEG = 3600.0  # ten turns in one rotate_joint
+
+
+def read_chain(s: _Reader, cfg: RobotConfig) -> ChainConfig:
+    name = s.raw("chain", None)
+    if name is not None and not isinstance(name, str):
+        s.fail(f"must be a chain name, got {name!r}", "chain")
+    try:
+        return cfg.chain(name)
+    except ConfigError as e:
+        s.fail(str(e).split(": ", 1)[-1], "chain")
+        raise  # unreachable: fail raises
+
+
+def read_tooth(s: _Reader, key: str, v: Any, teeth: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1e6:
+        s.fail(f"must be an angle in degrees, got {v!r}", key)
+    try:
+        return angle_to_tooth(math.radians(v), teeth)
+    except PlanError:
+        s.fail(f"must be a multiple of {360 / teeth:g}° (a tooth), got {v:g}", key)
+        raise
+
+
+def read_vec3(s: _Reader, key: str, limit: float, default: Any = ...) -> tuple[float, float, float]:
+    v = s.sequence(key, default)
+    if (len(v) != 3 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)
+            or not all(math.isfinite(x) and abs(x) <= limit for x in v)):
+        s.fail(f"must be three finite numbers [x, y, z] within ±{limit:g}, got {v!r}", key)
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def read_load(s: _Reader, cfg: RobotConfig, chain: ChainConfig | None):
+    """The step's load change: a DeclaredLoad, None (``load: none``) or KEEP_LOAD (not given)."""
+    if not s.has("load"):
+        return KEEP_LOAD
+    raw = s.raw("load")
+    if raw is None or raw == "none":
+        return None
+    lr = s.child("load")
+    if lr.has("chain") or chain is None:
+        chain = read_chain(lr, cfg)
+    force = read_vec3(lr, "force_n", MAX_FORCE_N)
+    unit = lr.integer("unit", 0, lo=0, hi=chain.n_joints)
+    offset = read_vec3(lr, "offset_mm", MAX_LENGTH_MM, [0.0, 0.0, 0.0])
+    lr.finish()
+    return DeclaredLoad(chain.name, force, unit, offset)
+
+
+def _reconfigure(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    q = s.sequence("q_deg")
+    if len(q) != chain.n_joints:
+        s.fail(f"chain {chain.name!r} has {chain.n_joints} joints, got {len(q)} angles", "q_deg")
+    teeth = [read_tooth(s, f"q_deg[{k}]", v, chain.teeth) for k, v in enumerate(q)]
+    return Reconfigure(chain.name, tuple(t * chain.tooth_rad for t in teeth), where, read_load(s, cfg, chain))
+
+
+def _move_joint(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    joint = s.integer("joint", lo=1, hi=chain.n_joints)
+    tooth = read_tooth(s, "q_deg", s.raw("q_deg"), chain.teeth)
+    return MoveJoint(chain.name, joint, tooth * chain.tooth_rad, where, read_load(s, cfg, chain))
+
+
+def _rotate_joint(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    joint = s.integer("joint", lo=1, hi=chain.n_joints)
+    delta = s.number("delta_deg", lo=-MAX_TURN_DEG, hi=MAX_TURN_DEG)
+    k = delta / (360.0 / chain.teeth)
+    if abs(k - round(k)) > 1e-9:
+        s.fail(f"must be a multiple of {360 / chain.teeth:g}° (a tooth), got {delta:g}", "delta_deg")
+    return RotateJoint(chain.name, joint, round(k) * chain.tooth_rad, where, read_load(s, cfg, chain))
+
+
+def _wait(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    seconds = s.number("seconds", lo=0, hi=3600)
+    chain = cfg.chains[0] if len(cfg.chains) == 1 else None
+    return Wait(seconds, where, read_load(s, cfg, chain))
+
+
+def _stiffness(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    if s.has("groups") and s.has("joints"):
+        s.fail("give groups or joints, not both")
+    if s.has("groups"):
+        names = s.sequence("groups")
+        known = [g.name for g in chain.groups]
+        for i, n in enumerate(names):
+            if n not in known:
+                s.fail(f"chain {chain.name!r} has no tendon group {n!r} (groups: {', '.join(known)})", f"groups[{i}]")
+        groups = tuple(dict.fromkeys(names))
+    elif s.has("joints"):
+        joints = s.sequence("joints")
+        picked = []
+        for i, j in enumerate(joints):
+            if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= chain.n_joints:
+                s.fail(f"must be a joint number in 1..{chain.n_joints}, got {j!r}", f"joints[{i}]")
+            picked.append(chain.group_of_joint(j).name)  # a joint of a multi-joint group: its whole group
+        groups = tuple(dict.fromkeys(picked))
+    else:
+        groups = tuple(g.name for g in chain.groups)
+    if not groups:
+        s.fail("must name at least one group or joint")
+    raw = s.raw("tension_n")
+    presets = dict(cfg.stiffness_presets_n)
+    preset = None
+    if isinstance(raw, str):
+        if raw in presets:
+            preset, tension = raw, presets[raw]
+        elif raw in RESERVED_TENSIONS:
+            tension = SLACK if raw == "slack" else AUTO
+        else:
+            words = ", ".join(list(presets) + list(RESERVED_TENSIONS))
+            s.fail(f"must be a tension in N or one of {words}, got {raw!r}", "tension_n")
+    else:
+        tension = s.number("tension_n", lo=0, lo_open=True, hi=1000)
+    return SetStiffness(chain.name, groups, tension, where, read_load(s, cfg, chain), preset)
+
+
+def _set_estimate(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    q = s.sequence("q_deg")
+    if len(q) != chain.n_joints:
+        s.fail(f"chain {chain.name!r} has {chain.n_joints} joints, got {len(q)} angles (null leaves one as it is)",
+               "q_deg")
+    out: list[float | None] = []
+    for k, v in enumerate(q):
+        out.append(None if v is None else read_tooth(s, f"q_deg[{k}]", v, chain.teeth) * chain.tooth_rad)
+    if all(v is None for v in out):
+        s.fail("names no joint (every angle is null)", "q_deg")
+    return SetEstimate(chain.name, tuple(out), where, read_load(s, cfg, chain))
+
+
+def _locate(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    tip = read_vec3(s, "tip_mm", MAX_LENGTH_MM)
+    tol = s.number("tolerance_mm", 1.0, lo=0, lo_open=True, hi=100)
+    return Locate(chain.name, tip, tol, where, read_load(s, cfg, chain))
+
+
+STEP_KINDS: dict[str, Callable[[_Reader, RobotConfig, str], Goal]] = {
+    "reconfigure": _reconfigure,
+    "move_joint": _move_joint,
+    "rotate_joint": _rotate_joint,
+    "wait": _wait,
+    "stiffness": _stiffness,
+    "set_estimate": _set_estimate,
+    "locate": _locate,
+}
+
+
+def read_step(r: _Reader, i: int, raw: Any, cfg: RobotConfig) -> tuple[str, Goal]:
+    where = f"steps[{i}]"
+    if not isinstance(raw, dict) or len(raw) != 1:
+        r.fail(f"must be a mapping with one key of {', '.join(STEP_KINDS)}", where)
+    (kind, body), = raw.items()
+    if kind not in STEP_KINDS:
+        r.fail(f"unknown step {kind!r} (known: {', '.join(STEP_KINDS)})", where)
+    s = r.item("steps", i, body if body is not None else {})
+    s.path = f"{where}.{kind}"
+    goal = STEP_KINDS[kind](s, cfg, where)
+    s.finish()
+    return kind, goal
