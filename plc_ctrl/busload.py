@@ -18,18 +18,22 @@ frame to the end of the CRC are subject to bit stuffing, which adds at most
 ``floor((34 + 8·DLC − 1) / 4)`` bits (135 bits for DLC 8). The interframe space is included.
 
 The config loader refuses a config over ``BUDGET_LIMIT`` (50 %) of the bitrate: see
-``check_bus_budget``. This module imports ``plc_ctrl.config``, never the other way round.
+``check_bus_budget``. The budget takes any object shaped like a ``RobotConfig`` (``path``,
+``control_rate_hz``, ``bus``, ``chains``) and does not import the loader; only the CLI does.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import firmware_protocol as fp
-from plc_ctrl.config import ConfigError, RobotConfig, load_config
+from plc_ctrl.jsonout import dumps
+from plc_ctrl.reader import ConfigError
+
+if TYPE_CHECKING:
+    from plc_ctrl.config import RobotConfig
 
 BUDGET_LIMIT = 0.5  # fraction of the bitrate
 
@@ -61,7 +65,7 @@ def worst_case_bits(dlc: int) -> int:
     return 47 + 8 * dlc + (stuffed - 1) // 4
 
 
-def bus_load(cfg: RobotConfig) -> dict[str, Any]:
+def bus_load(cfg: "RobotConfig") -> dict[str, Any]:
     """Frames and worst-case bits per second of ``cfg``'s periodic traffic.
 
     Returns ``{"config", "bitrate", "frames_per_s", "bits_per_s", "utilization", "limit", "ok",
@@ -118,7 +122,7 @@ def _pct(x: float) -> str:
     return f"{100.0 * x:.1f} %"
 
 
-def check_bus_budget(cfg: RobotConfig, limit: float = BUDGET_LIMIT) -> None:
+def check_bus_budget(cfg: "RobotConfig", limit: float = BUDGET_LIMIT) -> None:
     """Raise ConfigError if ``cfg``'s worst-case periodic traffic exceeds ``limit`` of the bitrate."""
     load = bus_load(cfg)
     if load["utilization"] > limit:
@@ -144,7 +148,7 @@ def format_table(load: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def budget_markdown(configs: list[RobotConfig]) -> str:
+def budget_markdown(configs: "list[RobotConfig]") -> str:
     """One Markdown table row per config (docs/protocol.md's budget table; tools/gen_docs.py)."""
     lines = [
         "| config | tendon + shaft nodes | control Hz | status Hz | heartbeat Hz | bit/s | frames/s | worst-case bit/s | load |",
@@ -184,6 +188,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from plc_ctrl.config import load_config
+
     try:
         cfg = load_config(args.config, check_budget=False)  # show the breakdown even when over
         load = bus_load(cfg)
@@ -191,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"plc busload: {e}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(load, indent=2))
+        print(dumps(load, indent=2))
     else:
         print(format_table(load))
     if not load["ok"]:

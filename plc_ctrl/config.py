@@ -15,16 +15,37 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from firmware_protocol import NODE_HARD_LIMITS, TENDON_TRAVEL_MM, NodeKind, ParamId
+from plc_ctrl.busload import check_bus_budget
+from plc_ctrl.reader import ConfigError, Reader, describe, format_int, load_yaml, short_repr
+from plc_ctrl.reader import fmt as _fmt
+
+_Reader = Reader  # the old private name, for code written against it
+
+__all__ = ["ConfigError", "Reader", "load_yaml", "load_config", "parse_config", "RobotConfig", "ChainConfig",
+           "UnitConfig", "TendonGroupConfig", "ShaftConfig", "SafetyConfig", "BusConfig"]
 
 # A node's own speed limit sits above the trajectories' so tracking never trips it.
 NODE_SPEED_MARGIN = 1.5
 
-
-class ConfigError(ValueError):
-    """A config (or task) file is wrong; the message names the file and key path."""
+# Physical bounds the reader enforces: far outside any real PLC robot, yet tight enough that no
+# denormal, astronomically large or vanishing value reaches the kinematics, the planner or ruckig.
+MAX_LENGTH_MM = 1000.0  # a unit's length, diameters, radii, heights
+MIN_LENGTH_MM = 0.1
+MAX_TOOL_MM = 10_000.0  # each coordinate of tool_mm
+MAX_UNITS = 1000  # per chain
+MAX_ACCEL_MM_S2 = 1e6
+MAX_JERK_MM_S3 = 1e8
+MIN_SPEED_MM_S = 0.01
+MAX_ACCEL_DEG_S2 = 1e6
+MAX_JERK_DEG_S3 = 1e8
+MIN_SPEED_DEG_S = 0.1
+MIN_TENSION_N = 0.01  # engage, lock and free thresholds
+MAX_TENDON_STIFFNESS_N_PER_MM = 1e5
+MAX_TORSIONAL_STIFFNESS_NMM_PER_RAD = 1e9
+MAX_MODULUS_MPA = 1e6  # steel is 2e5
+_MAX_TENSION_N = NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_TENSION)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -194,126 +215,6 @@ class RobotConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# strict reader
-
-
-class _Reader:
-    """Pulls typed, range-checked values out of one mapping, remembering the key path."""
-
-    def __init__(self, file: str, path: str, data: Any):
-        self.file = file
-        self.path = path
-        if not isinstance(data, dict):
-            self.fail(f"must be a mapping, got {_kind(data)}")
-        self.data = data
-        self.used: set[str] = set()
-
-    def where(self, key: str | None = None) -> str:
-        if key is None:
-            return self.path or "(top level)"
-        return f"{self.path}.{key}" if self.path else key
-
-    def fail(self, msg: str, key: str | None = None) -> None:
-        raise ConfigError(f"{self.file}: {self.where(key)}: {msg}")
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
-                self.fail("missing required key", key)
-            return default
-        return self.data[key]
-
-    def number(self, key: str, default: Any = ..., lo: float | None = None, hi: float | None = None,
-               lo_open: bool = False, hi_open: bool = False) -> float:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(f"must be a number, got {_kind(v)}", key)
-        v = float(v)
-        if not math.isfinite(v):
-            self.fail(f"must be finite, got {v}", key)
-        bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
-        bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
-        if bad_lo or bad_hi:
-            left = "(" if lo_open else "["
-            right = ")" if hi_open else "]"
-            lo_s = "-inf" if lo is None else _fmt(lo)
-            hi_s = "inf" if hi is None else _fmt(hi)
-            self.fail(f"must be in {left}{lo_s}, {hi_s}{right}, got {_fmt(v)}", key)
-        return v
-
-    def integer(self, key: str, default: Any = ..., lo: int | None = None, hi: int | None = None) -> int:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(f"must be an integer, got {_kind(v)}", key)
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            self.fail(f"must be in [{lo}, {hi}], got {v}", key)
-        return v
-
-    def string(self, key: str, default: Any = ...) -> str:
-        v = self.raw(key, default)
-        if not isinstance(v, str) or not v:
-            self.fail(f"must be a non-empty string, got {_kind(v)}", key)
-        return v
-
-    def sequence(self, key: str, default: Any = ...) -> list:
-        v = self.raw(key, default)
-        if not isinstance(v, list):
-            self.fail(f"must be a list, got {_kind(v)}", key)
-        return v
-
-    def child(self, key: str, default: Any = ...) -> "_Reader":
-        return _Reader(self.file, self.where(key), self.raw(key, default))
-
-    def item(self, key: str, index: int, data: Any) -> "_Reader":
-        return _Reader(self.file, f"{self.where(key)}[{index}]", data)
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used, key=str)
-        if unknown:
-            known = ", ".join(sorted(self.used))
-            self.fail(f"unknown key {unknown[0]!r} (known here: {known})", None)
-
-
-def _kind(v: Any) -> str:
-    if v is None:
-        return "nothing"
-    if isinstance(v, bool):
-        return f"boolean {v}"
-    if isinstance(v, str):
-        return f"string {v!r}"
-    if isinstance(v, (int, float)):
-        return f"number {v}"
-    if isinstance(v, list):
-        return "a list"
-    if isinstance(v, dict):
-        return "a mapping"
-    return type(v).__name__
-
-
-def _fmt(v: float) -> str:
-    return f"{v:g}"
-
-
-def load_yaml(path: str | Path) -> Any:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(e, "problem", None) or str(e)
-        raise ConfigError(f"{path}: {where}not valid YAML: {problem}") from None
-
-
-# ---------------------------------------------------------------------------------------------
 # sections
 
 _UNIT_DEFAULTS = {
@@ -329,21 +230,26 @@ _UNIT_DEFAULTS = {
 }
 
 
-def _read_unit(r: _Reader, defaults: dict[str, Any]) -> UnitConfig:
+def _length(r: Reader, key: str) -> float:
+    return r.number(key, _UNIT_DEFAULTS[key], lo=MIN_LENGTH_MM, hi=MAX_LENGTH_MM)
+
+
+def _read_unit(r: Reader, defaults: dict[str, Any]) -> UnitConfig:
     merged = dict(defaults)
     merged.update(r.data)
     r.data = merged
     u = UnitConfig(
-        length_mm=r.number("length_mm", lo=0, lo_open=True, hi=1000),
+        length_mm=r.number("length_mm", lo=MIN_LENGTH_MM, hi=MAX_LENGTH_MM),
         beta_rad=math.radians(r.number("beta_deg", lo=0, hi=90, hi_open=True)),
         teeth=r.integer("teeth", lo=2, hi=360),
-        spine_outer_diameter_mm=r.number("spine_outer_diameter_mm", _UNIT_DEFAULTS["spine_outer_diameter_mm"],
-                                         lo=0, lo_open=True),
-        spine_inner_diameter_mm=r.number("spine_inner_diameter_mm", _UNIT_DEFAULTS["spine_inner_diameter_mm"], lo=0),
-        youngs_modulus_mpa=r.number("youngs_modulus_mpa", _UNIT_DEFAULTS["youngs_modulus_mpa"], lo=0, lo_open=True),
-        tendon_radius_mm=r.number("tendon_radius_mm", _UNIT_DEFAULTS["tendon_radius_mm"], lo=0, lo_open=True),
-        fulcrum_height_mm=r.number("fulcrum_height_mm", _UNIT_DEFAULTS["fulcrum_height_mm"], lo=0, lo_open=True),
-        tooth_height_mm=r.number("tooth_height_mm", _UNIT_DEFAULTS["tooth_height_mm"], lo=0, lo_open=True, hi=10),
+        spine_outer_diameter_mm=_length(r, "spine_outer_diameter_mm"),
+        spine_inner_diameter_mm=r.number("spine_inner_diameter_mm", _UNIT_DEFAULTS["spine_inner_diameter_mm"], lo=0,
+                                         hi=MAX_LENGTH_MM),
+        youngs_modulus_mpa=r.number("youngs_modulus_mpa", _UNIT_DEFAULTS["youngs_modulus_mpa"], lo=0.01,
+                                    hi=MAX_MODULUS_MPA),
+        tendon_radius_mm=_length(r, "tendon_radius_mm"),
+        fulcrum_height_mm=_length(r, "fulcrum_height_mm"),
+        tooth_height_mm=r.number("tooth_height_mm", _UNIT_DEFAULTS["tooth_height_mm"], lo=0.01, hi=10),
     )
     half_tooth_deg = 180.0 / u.teeth
     if r.data.get("capture_window_deg") is None:
@@ -359,17 +265,17 @@ def _read_unit(r: _Reader, defaults: dict[str, Any]) -> UnitConfig:
     return u
 
 
-def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
-    name = r.string("name")
+def _read_group(r: Reader, chain: str, n_joints: int) -> TendonGroupConfig:
+    name = r.name("name")
     joints_raw = r.sequence("joints")
     if not joints_raw:
         r.fail("must name at least one joint", "joints")
     joints = []
     for i, j in enumerate(joints_raw):
         if isinstance(j, bool) or not isinstance(j, int):
-            r.fail(f"must be a joint number, got {_kind(j)}", f"joints[{i}]")
+            r.fail(f"must be a joint number, got {describe(j)}", f"joints[{i}]")
         if not 1 <= j <= n_joints:
-            r.fail(f"names joint {j}, but chain {chain!r} has joints 1..{n_joints}", f"joints[{i}]")
+            r.fail(f"names joint {format_int(j)}, but chain {chain!r} has joints 1..{n_joints}", f"joints[{i}]")
         if j in joints:
             r.fail(f"names joint {j} twice", f"joints[{i}]")
         joints.append(j)
@@ -381,16 +287,15 @@ def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
         released_position_mm=r.number("released_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
         locked_position_mm=r.number("locked_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
         slack_position_mm=r.number("slack_position_mm", lo=TENDON_TRAVEL_MM[0], hi=TENDON_TRAVEL_MM[1]),
-        stiffness_n_per_mm=r.number("stiffness_n_per_mm", lo=0, lo_open=True),
-        engage_tension_n=r.number("engage_tension_n", lo=0, lo_open=True),
-        lock_tension_min_n=r.number("lock_tension_min_n", lo=0, lo_open=True),
-        max_tension_n=r.number("max_tension_n", lo=0, lo_open=True,
-                               hi=NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_TENSION)]),
+        stiffness_n_per_mm=r.number("stiffness_n_per_mm", lo=0.01, hi=MAX_TENDON_STIFFNESS_N_PER_MM),
+        engage_tension_n=r.number("engage_tension_n", lo=MIN_TENSION_N, hi=_MAX_TENSION_N),
+        lock_tension_min_n=r.number("lock_tension_min_n", lo=MIN_TENSION_N, hi=_MAX_TENSION_N),
+        max_tension_n=r.number("max_tension_n", lo=0, lo_open=True, hi=_MAX_TENSION_N),
         # the node's own limit is NODE_SPEED_MARGIN × this, and must stay within what it accepts
-        max_speed_mm_s=r.number("max_speed_mm_s", lo=0, lo_open=True,
+        max_speed_mm_s=r.number("max_speed_mm_s", lo=MIN_SPEED_MM_S,
                                 hi=round(NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_SPEED)] / NODE_SPEED_MARGIN, 3)),
-        max_accel_mm_s2=r.number("max_accel_mm_s2", lo=0, lo_open=True),
-        max_jerk_mm_s3=r.number("max_jerk_mm_s3", lo=0, lo_open=True),
+        max_accel_mm_s2=r.number("max_accel_mm_s2", lo=1, hi=MAX_ACCEL_MM_S2),
+        max_jerk_mm_s3=r.number("max_jerk_mm_s3", lo=1, hi=MAX_JERK_MM_S3),
     )
     r.finish()
     if g.released_position_mm > g.slack_position_mm:
@@ -409,17 +314,18 @@ def _read_group(r: _Reader, chain: str, n_joints: int) -> TendonGroupConfig:
     return g
 
 
-def _read_shaft(r: _Reader) -> ShaftConfig:
+def _read_shaft(r: Reader) -> ShaftConfig:
     s = ShaftConfig(
         node_id=r.integer("node_id", lo=1, hi=127),
         # the node's own limit is 1.5× this, and ShaftStatus carries up to 20 rad/s
-        max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=0, lo_open=True, hi=720)),
-        max_accel_rad_s2=math.radians(r.number("max_accel_deg_s2", lo=0, lo_open=True)),
-        max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=0, lo_open=True)),
+        max_speed_rad_s=math.radians(r.number("max_speed_deg_s", lo=MIN_SPEED_DEG_S, hi=720)),
+        max_accel_rad_s2=math.radians(r.number("max_accel_deg_s2", lo=1, hi=MAX_ACCEL_DEG_S2)),
+        max_jerk_rad_s3=math.radians(r.number("max_jerk_deg_s3", lo=1, hi=MAX_JERK_DEG_S3)),
         torque_limit_nmm=r.number("torque_limit_nmm", lo=0, lo_open=True,
                                   hi=NODE_HARD_LIMITS[(NodeKind.SHAFT, ParamId.TORQUE_LIMIT)]),
         position_tolerance_rad=math.radians(r.number("position_tolerance_deg", 0.5, lo=0, lo_open=True, hi=10)),
-        torsional_stiffness_nmm_per_rad=r.number("torsional_stiffness_nmm_per_rad", 2000.0, lo=0, lo_open=True),
+        torsional_stiffness_nmm_per_rad=r.number("torsional_stiffness_nmm_per_rad", 2000.0, lo=1,
+                                                 hi=MAX_TORSIONAL_STIFFNESS_NMM_PER_RAD),
         friction_nmm=r.number("friction_nmm", 20.0, lo=0),
         stall_time_s=r.number("stall_time_s", 0.2, lo=0, lo_open=True, hi=10),
     )
@@ -434,19 +340,21 @@ def _read_shaft(r: _Reader) -> ShaftConfig:
     return s
 
 
-def _read_chain(r: _Reader) -> ChainConfig:
-    name = r.string("name")
+def _read_chain(r: Reader) -> ChainConfig:
+    name = r.name("name")
     defaults: dict[str, Any] = {}
     if r.has("unit_defaults"):
         dr = r.child("unit_defaults")
         allowed = {"length_mm", "beta_deg", "teeth", *_UNIT_DEFAULTS}
         for k in dr.data:
             if k not in allowed:
-                dr.fail(f"unknown key {k!r} (known here: {', '.join(sorted(allowed))})")
+                dr.fail(f"unknown key {short_repr(k)} (known here: {', '.join(sorted(allowed))})")
         defaults = dict(dr.data)
     units_raw = r.sequence("units")
     if not units_raw:
         r.fail("must list at least one unit", "units")
+    if len(units_raw) > MAX_UNITS:
+        r.fail(f"must list at most {MAX_UNITS} units, got {len(units_raw)}", "units")
     units = []
     for i, u in enumerate(units_raw):
         if u is None:
@@ -462,9 +370,7 @@ def _read_chain(r: _Reader) -> ChainConfig:
             r.fail(f"{key} must be the same for every unit of a chain (set it in unit_defaults), "
                    f"got {', '.join(_fmt(v) for v in values)}", "units")
     n = len(units)
-    tool = r.sequence("tool_mm", [0.0, 0.0, 0.0])
-    if len(tool) != 3 or any(isinstance(t, bool) or not isinstance(t, (int, float)) for t in tool):
-        r.fail(f"must be three numbers [x, y, z], got {tool!r}", "tool_mm")
+    tool = r.vec3("tool_mm", [0.0, 0.0, 0.0], bound=MAX_TOOL_MM)
     shaft = _read_shaft(r.child("shaft"))
     groups_raw = r.sequence("tendon_groups")
     groups = [_read_group(r.item("tendon_groups", i, g), name, n) for i, g in enumerate(groups_raw)]
@@ -481,9 +387,7 @@ def _read_chain(r: _Reader) -> ChainConfig:
     for i, nm in enumerate(names):
         if names.index(nm) != i:
             r.fail(f"tendon group name {nm!r} is used twice", f"tendon_groups[{i}].name")
-    q0 = r.sequence("initial_q_deg", [0.0] * n)
-    if len(q0) != n or any(isinstance(q, bool) or not isinstance(q, (int, float)) for q in q0):
-        r.fail(f"must be {n} numbers, one per joint, got {q0!r}", "initial_q_deg")
+    q0 = r.numbers("initial_q_deg", [0.0] * n, length=n, lo=-360, hi=360, what=f"{n} numbers, one per joint")
     tooth_deg = 360.0 / units[0].teeth
     for i, q in enumerate(q0):
         k = q / tooth_deg
@@ -502,14 +406,14 @@ def _read_chain(r: _Reader) -> ChainConfig:
     return ChainConfig(
         name=name,
         units=tuple(units),
-        tool_mm=(float(tool[0]), float(tool[1]), float(tool[2])),
+        tool_mm=tool,
         shaft=shaft,
         groups=tuple(groups),
         initial_q_rad=tuple(math.radians(q) for q in q0),
     )
 
 
-def _read_safety(r: _Reader) -> SafetyConfig:
+def _read_safety(r: Reader) -> SafetyConfig:
     s = SafetyConfig(
         heartbeat_timeout_s=r.number("heartbeat_timeout_s", 0.35, lo=0, lo_open=True, hi=10),
         telemetry_timeout_s=r.number("telemetry_timeout_s", 0.05, lo=0, lo_open=True, hi=10),
@@ -517,13 +421,13 @@ def _read_safety(r: _Reader) -> SafetyConfig:
         release_timeout_s=r.number("release_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
         lock_timeout_s=r.number("lock_timeout_s", 2.0, lo=0, lo_open=True, hi=60),
         rotate_timeout_s=r.number("rotate_timeout_s", 10.0, lo=0, lo_open=True, hi=600),
-        free_tension_n=r.number("free_tension_n", 0.5, lo=0, lo_open=True),
+        free_tension_n=r.number("free_tension_n", 0.5, lo=MIN_TENSION_N, hi=_MAX_TENSION_N),
     )
     r.finish()
     return s
 
 
-def _read_bus(r: _Reader) -> BusConfig:
+def _read_bus(r: Reader) -> BusConfig:
     b = BusConfig(
         bitrate=r.integer("bitrate", 1_000_000, lo=10_000, hi=1_000_000),
         status_rate_hz=r.number("status_rate_hz", lo=1, hi=2000),
@@ -535,8 +439,8 @@ def _read_bus(r: _Reader) -> BusConfig:
 
 
 def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
-    r = _Reader(path, "", data)
-    name = r.string("name")
+    r = Reader(path, "", data)
+    name = r.name("name")
     rate = r.number("control_rate_hz", lo=10, hi=2000)
     bus = _read_bus(r.child("bus"))
     safety = _read_safety(r.child("safety", {}))
@@ -564,7 +468,7 @@ def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
     return RobotConfig(path=path, name=name, control_rate_hz=rate, bus=bus, safety=safety, chains=tuple(chains))
 
 
-def _check_node_ids(r: _Reader, chains: list[ChainConfig]) -> None:
+def _check_node_ids(r: Reader, chains: list[ChainConfig]) -> None:
     owner: dict[int, str] = {}
 
     def claim(node_id: int, where: str) -> None:
@@ -583,7 +487,5 @@ def load_config(path: str | Path, check_budget: bool = True) -> RobotConfig:
     take more than half the bitrate at its control rate is refused (plc busload explains why)."""
     cfg = parse_config(load_yaml(path), str(path))
     if check_budget:
-        from plc_ctrl.busload import check_bus_budget
-
         check_bus_budget(cfg)
     return cfg

@@ -67,7 +67,8 @@ import can
 import numpy as np
 
 import firmware_protocol as fp
-from plc_ctrl.config import ConfigError, _Reader, load_yaml
+from plc_ctrl.reader import ConfigError, load_yaml
+from plc_ctrl.reader import Reader as _Reader
 
 IdMatch = Union[None, int, Iterable[int], Callable[[int], bool]]
 Clock = Callable[[], float]

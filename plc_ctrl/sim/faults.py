@@ -17,12 +17,14 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from plc_ctrl.config import ConfigError, _Reader
+from plc_ctrl.reader import ConfigError, Reader, short_repr
 
 if TYPE_CHECKING:
     from . import SimRobot
 
 KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike")
+MAX_TIME_S = 1e6  # start_s, end_s: about eleven days of simulated time
+MAX_SENSOR_OFFSET = 1e4  # N, mm, rad or N·mm: beyond what any status signal can carry
 SIGNALS = {"tension_n", "position_mm", "angle_rad", "torque_nmm"}
 
 
@@ -42,12 +44,10 @@ class PlantFault:
         return self.start_s <= now_s < self.end_s
 
 
-def parse_plant_fault(r: _Reader) -> PlantFault:
-    kind = r.string("kind")
-    if kind not in KINDS:
-        r.fail(f"unknown plant fault {kind!r} (known: {', '.join(KINDS)})", "kind")
-    start = r.number("start_s", 0.0, lo=0)
-    end = r.number("end_s", math.inf, lo=0) if r.has("end_s") else math.inf
+def parse_plant_fault(r: Reader) -> PlantFault:
+    kind = r.choice("kind", KINDS, what="plant fault")
+    start = r.number("start_s", 0.0, lo=0, hi=MAX_TIME_S)
+    end = r.number("end_s", lo=0, hi=MAX_TIME_S) if r.has("end_s") else math.inf
     if end <= start:
         r.fail(f"must be after start_s ({start:g}), got {end:g}", "end_s")
     f: dict[str, Any] = {"kind": kind, "start_s": start, "end_s": end}
@@ -60,11 +60,8 @@ def parse_plant_fault(r: _Reader) -> PlantFault:
         f["joint"] = r.integer("joint", lo=1, hi=1000)
     else:
         f["node"] = r.integer("node", lo=1, hi=127)
-        sig = r.string("signal")
-        if sig not in SIGNALS:
-            r.fail(f"unknown signal {sig!r} (known: {', '.join(sorted(SIGNALS))})", "signal")
-        f["signal"] = sig
-        f["value"] = r.number("value")
+        f["signal"] = r.choice("signal", sorted(SIGNALS), what="signal")
+        f["value"] = r.number("value", lo=-MAX_SENSOR_OFFSET, hi=MAX_SENSOR_OFFSET)
     r.finish()
     return PlantFault(**f)
 
@@ -73,14 +70,15 @@ def check_against(fault: PlantFault, sim: "SimRobot", where: str) -> None:
     """Refuse a fault that names a group, node, chain or joint the robot does not have."""
     cfg = sim.cfg
     if fault.group is not None and fault.group not in {g.name for g in cfg.groups}:
-        raise ConfigError(f"{where}.group: no tendon group {fault.group!r}")
+        groups = ", ".join(g.name for g in cfg.groups)
+        raise ConfigError(f"{where}.group: no tendon group {short_repr(fault.group)} (groups: {groups})")
     if fault.node is not None and fault.node not in sim.nodes:
-        raise ConfigError(f"{where}.node: no node {fault.node}")
+        raise ConfigError(f"{where}.node: no node {fault.node} (nodes: {', '.join(map(str, sorted(sim.nodes)))})")
     if fault.kind == "stuck_actuator" and fault.node in sim.nodes and sim.nodes[fault.node].kind.name != "TENDON":
         raise ConfigError(f"{where}.node: node {fault.node} is not a tendon actuator")
     if fault.chain is not None:
         if fault.chain not in sim.chains:
-            raise ConfigError(f"{where}.chain: no chain {fault.chain!r}")
+            raise ConfigError(f"{where}.chain: no chain {short_repr(fault.chain)} (chains: {', '.join(sim.chains)})")
         n = sim.chains[fault.chain].cfg.n_joints
         if not 1 <= (fault.joint or 0) <= n:
             raise ConfigError(f"{where}.joint: chain {fault.chain!r} has joints 1..{n}, got {fault.joint}")
