@@ -15,8 +15,9 @@ loads:    # external forces (plc_ctrl/sim/loads.py), world frame, N
 screws:   # a screw on a joint, resisting its rotation
   - {chain: pipe, joint: 16, run_torque_nmm: 5, seat_after_deg: 360, seat_stiffness_nmm_per_rad: 100}
 ```
-Every key is checked; errors name the file and key path. Names (groups, nodes, chains, joints)
-are checked against the robot when the scenario is applied.
+Every key is checked; errors name the file and key path. Names (groups, nodes, chains, joints,
+and the nodes and frame ids bus faults name) are checked against the robot by ``check_scenario``
+(plcd does so before anything runs) and again when the scenario is applied.
 """
 
 from __future__ import annotations
@@ -26,9 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from plc_ctrl.config import ConfigError, RobotConfig, _Reader, load_yaml
+import firmware_protocol as fp
+from firmware_protocol import ProtocolError
+from plc_ctrl.config import RobotConfig
 from plc_ctrl.io.faultbus import Fault as BusFault
 from plc_ctrl.io.faultbus import parse_fault
+from plc_ctrl.reader import ConfigError, Reader, describe, load_yaml, short_repr
 
 from .faults import PlantFault, parse_plant_fault
 from .loads import ExternalLoad, Screw
@@ -47,29 +51,34 @@ class Scenario:
     loads: tuple[ExternalLoad, ...]
     screws: tuple[Screw, ...]
     duration_s: float = 0.0  # lockstep keeps the robot running (idle) at least this long
+    # (key path, node id) of every node a bus fault names, by ``node`` or inside an ``id``
+    bus_nodes: tuple[tuple[str, int], ...] = ()
 
 
-def _vec3(r: _Reader, key: str, default: Any = ...) -> tuple[float, float, float]:
-    v = r.sequence(key, default)
-    if len(v) != 3 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-        r.fail(f"must be three numbers [x, y, z], got {v!r}", key)
-    return (float(v[0]), float(v[1]), float(v[2]))
+MAX_TIME_S = 1e6  # profile times
+MAX_FORCE_N = 1e4  # per component: a tonne-force, far beyond any PLC robot's load
+MAX_OFFSET_MM = 1e4
+MAX_SCALE = 1e3  # of a load profile
+MAX_TORQUE_NMM = 1e6
+MAX_SEAT_DEG = 36_000.0  # a hundred turns
+MAX_SEAT_STIFFNESS_NMM_PER_RAD = 1e9
 
 
-def _read_load(r: _Reader) -> ExternalLoad:
+def _read_load(r: Reader) -> ExternalLoad:
     chain = r.string("chain")
-    force = _vec3(r, "force_n")
+    force = r.vec3("force_n", bound=MAX_FORCE_N)
     unit = r.integer("unit", 0, lo=0, hi=1000)
-    offset = _vec3(r, "offset_mm", [0.0, 0.0, 0.0])
-    prof_raw = r.sequence("profile", [[0.0, 1.0]])
-    profile = []
-    for i, pt in enumerate(prof_raw):
-        if (not isinstance(pt, list) or len(pt) != 2
-                or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in pt)):
-            r.fail(f"must be [t_s, scale], got {pt!r}", f"profile[{i}]")
-        if profile and pt[0] <= profile[-1][0]:
-            r.fail(f"times must increase, got {pt[0]:g} after {profile[-1][0]:g}", f"profile[{i}]")
-        profile.append((float(pt[0]), float(pt[1])))
+    offset = r.vec3("offset_mm", [0.0, 0.0, 0.0], bound=MAX_OFFSET_MM)
+    profile: list[tuple[float, float]] = []
+    for i, pt in enumerate(r.sequence("profile", [[0.0, 1.0]])):
+        key = f"profile[{i}]"
+        if not isinstance(pt, list) or len(pt) != 2:
+            r.fail(f"must be [t_s, scale], got {describe(pt)}", key)
+        t = r.check_number(pt[0], f"{key}[0]", lo=0, hi=MAX_TIME_S)
+        scale = r.check_number(pt[1], f"{key}[1]", lo=-MAX_SCALE, hi=MAX_SCALE)
+        if profile and t <= profile[-1][0]:
+            r.fail(f"times must increase, got {t:g} after {profile[-1][0]:g}", key)
+        profile.append((t, scale))
     if not profile:
         r.fail("must have at least one point", "profile")
     if len(profile) == 1:  # a single point: constant from then on
@@ -78,29 +87,44 @@ def _read_load(r: _Reader) -> ExternalLoad:
     return ExternalLoad(chain, force, tuple(profile), unit, offset)
 
 
-def _read_screw(r: _Reader) -> Screw:
+def _read_screw(r: Reader) -> Screw:
     s = Screw(
         chain=r.string("chain"),
         joint=r.integer("joint", lo=1, hi=1000),
-        run_torque_nmm=r.number("run_torque_nmm", 5.0, lo=0),
-        seat_after_rad=math.radians(r.number("seat_after_deg", 360.0, lo=0)),
-        seat_stiffness_nmm_per_rad=r.number("seat_stiffness_nmm_per_rad", 100.0, lo=0),
+        run_torque_nmm=r.number("run_torque_nmm", 5.0, lo=0, hi=MAX_TORQUE_NMM),
+        seat_after_rad=math.radians(r.number("seat_after_deg", 360.0, lo=0, hi=MAX_SEAT_DEG)),
+        seat_stiffness_nmm_per_rad=r.number("seat_stiffness_nmm_per_rad", 100.0, lo=0,
+                                            hi=MAX_SEAT_STIFFNESS_NMM_PER_RAD),
     )
     r.finish()
     return s
 
 
+def _bus_nodes(r: Reader) -> list[tuple[str, int]]:
+    """The nodes a parsed bus fault names: its ``node``, or the node part of each ``id``."""
+    if "node" in r.data:
+        return [(r.where("node"), r.data["node"])]
+    ids = r.data.get("id")
+    if ids is None:
+        return []
+    if not isinstance(ids, list):
+        return [(r.where("id"), ids)]
+    return [(r.where(f"id[{k}]"), i) for k, i in enumerate(ids)]
+
+
 def parse_scenario(data: Any, path: str = "<scenario>") -> Scenario:
-    r = _Reader(path, "", data)
+    r = Reader(path, "", data)
     description = r.string("description", "") if r.has("description") else ""
     seed = r.integer("seed", 0, lo=0, hi=2**63 - 1)
     duration = r.number("duration_s", 0.0, lo=0, hi=3600)
-    bus = tuple(parse_fault(r.item("bus", i, f)) for i, f in enumerate(r.sequence("bus", [])))
-    plant = tuple(parse_plant_fault(r.item("plant", i, f)) for i, f in enumerate(r.sequence("plant", [])))
-    loads = tuple(_read_load(r.item("loads", i, f)) for i, f in enumerate(r.sequence("loads", [])))
-    screws = tuple(_read_screw(r.item("screws", i, f)) for i, f in enumerate(r.sequence("screws", [])))
+    bus_readers = r.children("bus", [])
+    bus = tuple(parse_fault(b) for b in bus_readers)
+    bus_refs = tuple(ref for b in bus_readers for ref in _bus_nodes(b))
+    plant = tuple(parse_plant_fault(p) for p in r.children("plant", []))
+    loads = tuple(_read_load(ld) for ld in r.children("loads", []))
+    screws = tuple(_read_screw(sc) for sc in r.children("screws", []))
     r.finish()
-    return Scenario(path, description, seed, bus, plant, loads, screws, duration)
+    return Scenario(path, description, seed, bus, plant, loads, screws, duration, bus_refs)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -111,8 +135,28 @@ def check_scenario(scenario: Scenario, cfg: RobotConfig) -> None:
     """Refuse names the robot does not have, before anything runs."""
     from . import SimRobot
 
+    _check_bus_nodes(scenario, cfg)
     sim = SimRobot(cfg)
     apply_to_sim(scenario, sim)
+
+
+def _check_bus_nodes(scenario: Scenario, cfg: RobotConfig) -> None:
+    nodes = set(cfg.node_ids)
+    known = ", ".join(str(n) for n in sorted(nodes))
+    for where, ref in scenario.bus_nodes:
+        if where.endswith(".node"):
+            if ref not in nodes:
+                raise ConfigError(f"{scenario.path}: {where}: robot {cfg.name!r} has no node {ref} (nodes: {known})")
+            continue
+        if ref in fp.BROADCAST_IDS:
+            continue
+        try:
+            message, node = fp.split_id(ref)
+        except ProtocolError:
+            raise ConfigError(f"{scenario.path}: {where}: 0x{ref:03X} is no frame of the protocol") from None
+        if node not in nodes:
+            raise ConfigError(f"{scenario.path}: {where}: 0x{ref:03X} is {message} of node {node}, "
+                              f"which robot {cfg.name!r} does not have (nodes: {known})")
 
 
 def apply_to_sim(scenario: Scenario, sim: "SimRobot") -> None:
@@ -121,7 +165,7 @@ def apply_to_sim(scenario: Scenario, sim: "SimRobot") -> None:
         sim.inject(f, f"{p}: plant[{i}]")
     for i, ld in enumerate(scenario.loads):
         if ld.chain not in sim.chains:
-            raise ConfigError(f"{p}: loads[{i}].chain: no chain {ld.chain!r} (chains: {', '.join(sim.chains)})")
+            raise ConfigError(f"{p}: loads[{i}].chain: no chain {short_repr(ld.chain)} (chains: {', '.join(sim.chains)})")
         n = sim.chains[ld.chain].cfg.n_joints
         if ld.unit > n:
             raise ConfigError(f"{p}: loads[{i}].unit: chain {ld.chain!r} has units 1..{n} (0: the tool tip), "
@@ -129,8 +173,10 @@ def apply_to_sim(scenario: Scenario, sim: "SimRobot") -> None:
         sim.chains[ld.chain].loads.append(ld)
     for i, sc in enumerate(scenario.screws):
         if sc.chain not in sim.chains:
-            raise ConfigError(f"{p}: screws[{i}].chain: no chain {sc.chain!r}")
+            raise ConfigError(f"{p}: screws[{i}].chain: no chain {short_repr(sc.chain)} (chains: {', '.join(sim.chains)})")
         n = sim.chains[sc.chain].cfg.n_joints
         if sc.joint > n:
             raise ConfigError(f"{p}: screws[{i}].joint: chain {sc.chain!r} has joints 1..{n}, got {sc.joint}")
+        if sc.joint in sim.chains[sc.chain].screws:
+            raise ConfigError(f"{p}: screws[{i}].joint: joint {sc.joint} of chain {sc.chain!r} already has a screw")
         sim.chains[sc.chain].screws[sc.joint] = sc
