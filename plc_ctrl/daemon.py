@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
+import os
 import signal
 import sys
 import time
@@ -22,6 +22,8 @@ import numpy as np
 from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.io.eventlog import EventLog
 from plc_ctrl.io.journal import JournalError
+from plc_ctrl.jsonout import dumps
+from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.tasks import Task, load_task
 
@@ -167,6 +169,25 @@ def _deg(q: list[float]) -> str:
     return "[" + ", ".join(f"{x:.1f}" for x in q) + "]"
 
 
+def _argument_problem(args: argparse.Namespace) -> str | None:
+    """One line saying what is wrong with the numeric and path arguments, or None."""
+    problem = (argument_problem("--duration-s", args.duration_s, lo=0, lo_open=True)
+               or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True))
+    return problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
+
+
+def _state_dir_problem(state_dir: Path) -> str | None:
+    if state_dir.exists() and not state_dir.is_dir():
+        return f"--state-dir {state_dir}: is a file, not a directory"
+    try:
+        state_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--state-dir {state_dir}: cannot create the directory: {e.strerror or e}"
+    if not os.access(state_dir, os.W_OK | os.X_OK):
+        return f"--state-dir {state_dir}: not writable"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.interface and not args.channel:
@@ -174,6 +195,10 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     if args.scenario and not args.sim:
         print("plcd: --scenario needs --sim (faults are injected into the simulator)", file=sys.stderr)
+        return EXIT_USAGE
+    problem = _argument_problem(args)
+    if problem:
+        print(f"plcd: {problem}", file=sys.stderr)
         return EXIT_USAGE
     try:
         cfg = load_config(args.config)
@@ -226,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
 
     if args.json:
-        print(json.dumps(result))
+        print(dumps(result))
     else:
         _print_human(result, task)
     ok = result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 
 from plc_ctrl.config import ConfigError, load_config
+from plc_ctrl.jsonout import dumps
+from plc_ctrl.reader import argument_problem
 from plc_ctrl.sim.bench import DEFAULT_JOINT_FRICTION_NMM, PAPER_TENSIONS_N, plot_bench_push, simulate_bench_push
 
 DEFAULT_BENCH_CONFIG = "config/bench_single_unit.yaml"
+MAX_PUSH_MM = 100.0  # the push is simulated in 0.01 mm steps
+MAX_HEIGHT_MM = 1000.0
+MAX_FRICTION_NMM = 1e4
+MAX_CURVE_POINTS = 1_000_000
 
 
 def register(subparsers) -> None:
@@ -31,14 +37,16 @@ def register(subparsers) -> None:
 
 def cmd_bench_push(args: argparse.Namespace) -> int:
     try:
-        geometry = load_config(args.config).chain(args.chain).geometry()
+        cfg = load_config(args.config)
+        chain = cfg.chain(args.chain)
     except ConfigError as e:
         print(f"plc: {e}", file=sys.stderr)
         return 2
+    geometry = chain.geometry()
     tensions = args.tension_n if args.tension_n else list(PAPER_TENSIONS_N)
-    bad = [t for t in tensions if t < 0]
-    if bad or args.max_deflection_mm <= 0 or (args.height_mm is not None and args.height_mm <= 0):
-        print("plc: experiment bench-push: tensions must be >= 0 and lengths > 0", file=sys.stderr)
+    problem = _bench_push_problem(args, tensions, chain, cfg.path)
+    if problem:
+        print(f"plc: experiment bench-push: {problem}", file=sys.stderr)
         return 2
 
     def run(t: float):
@@ -56,11 +64,35 @@ def cmd_bench_push(args: argparse.Namespace) -> int:
             return 2
     if args.json:
         body = [r.as_json(args.curve_points or None) for r in runs]
-        print(json.dumps(body[0] if len(body) == 1 else {"runs": body}))
+        if len(body) == 1:
+            print(dumps(body[0], reasons=runs[0].null_reasons()))
+        else:
+            reasons = {f"runs[{i}].{k}": why for i, r in enumerate(runs) for k, why in r.null_reasons().items()}
+            print(dumps({"runs": body}, reasons=reasons))
     else:
         for r in runs:
-            print(f"T = {r.tension_n:5.1f} N: firmed {r.firmed_stiffness_n_per_mm:6.2f} N/mm, "
-                  f"separation {r.separation_force_n:6.2f} N, loosening {r.loosening_stiffness_n_per_mm:5.2f} N/mm")
+            print(f"T = {r.tension_n:5.1f} N: firmed {_figure(r.firmed_stiffness_n_per_mm, 6)} N/mm, "
+                  f"separation {_figure(r.separation_force_n, 6)} N, "
+                  f"loosening {_figure(r.loosening_stiffness_n_per_mm, 5)} N/mm")
+            for why in r.null_reasons().values():
+                print(f"  note: {why}")
         if args.plot:
             print(f"plot: {args.plot}")
     return 0
+
+
+def _figure(x: float, width: int) -> str:
+    return f"{x:{width}.2f}" if math.isfinite(x) else f"{'—':>{width}}"
+
+
+def _bench_push_problem(args: argparse.Namespace, tensions: list[float], chain, config_path: str) -> str | None:
+    """One line saying which argument is wrong, or None."""
+    group = min(chain.groups, key=lambda g: g.max_tension_n)
+    for t in tensions:
+        if not (math.isfinite(t) and 0.0 <= t <= group.max_tension_n):
+            return (f"--tension-n: tensions must be >= 0 and at most max_tension_n ({group.max_tension_n:g} N, "
+                    f"group {group.name} in {config_path}), got {t:g}")
+    return (argument_problem("--max-deflection-mm", args.max_deflection_mm, lo=0, lo_open=True, hi=MAX_PUSH_MM)
+            or argument_problem("--height-mm", args.height_mm, lo=0, lo_open=True, hi=MAX_HEIGHT_MM)
+            or argument_problem("--joint-friction-nmm", args.joint_friction_nmm, lo=0, hi=MAX_FRICTION_NMM)
+            or argument_problem("--curve-points", args.curve_points, lo=0, hi=MAX_CURVE_POINTS))

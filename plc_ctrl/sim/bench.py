@@ -11,7 +11,10 @@ Quasi-static, displacement-controlled, on the lever model:
 
 The measured figures are read off the simulated curve the way an experimenter would (line fits
 over the firmed and the loosened part, the force at which the joint first opens), not copied
-from the formulas, so a test of them tests the simulation.
+from the formulas, so a test of them tests the simulation. A figure the curve does not show is
+NaN, and ``null_reasons`` says why: a joint that never opens within the push (a high tension
+or a short push) has no separation force and no loosened slope; one that opens at once has no
+firmed slope.
 """
 
 from __future__ import annotations
@@ -38,6 +41,22 @@ class BenchPush:
     firmed_stiffness_n_per_mm: float
     separation_force_n: float
     loosening_stiffness_n_per_mm: float
+    max_deflection_mm: float = 8.0
+
+    def null_reasons(self) -> dict[str, str]:
+        """Why a figure is NaN, by its key in ``as_json``."""
+        out = {}
+        push = f"{self.max_deflection_mm:g} mm push"
+        if np.isnan(self.separation_force_n):
+            out["separation_force_n"] = (f"the joint did not open within the {push} at {self.tension_n:g} N "
+                                         f"(the force reached {float(self.force_n.max()):.2f} N)")
+        if np.isnan(self.loosening_stiffness_n_per_mm):
+            out["loosening_stiffness_n_per_mm"] = (
+                f"the joint did not open within the {push}" if np.isnan(self.separation_force_n)
+                else f"too little of the {push} left after the joint opened to fit a slope")
+        if np.isnan(self.firmed_stiffness_n_per_mm):
+            out["firmed_stiffness_n_per_mm"] = "the joint opened at once: no firmed part to fit a slope to"
+        return out
 
     def as_json(self, curve_points: int | None = None) -> dict:
         idx = np.arange(len(self.force_n))
@@ -88,14 +107,15 @@ def simulate_bench_push(geometry: ChainGeometry, tension_n: float, *, height_mm:
     if len(opened):
         i_sep = int(opened[0])
         separation = float(force[i_sep - 1]) if i_sep > 0 else 0.0
-    else:
-        i_sep, separation = n + 1, float(force[n])
+    else:  # never opened: the largest force says only that separation lies above it
+        i_sep, separation = n + 1, float("nan")
     firm = np.arange(1, max(2, i_sep))
     firmed = _slope(path[firm], force[firm]) if len(firm) >= 2 else float("nan")
     d_sep = path[min(i_sep, n)]
     loose = np.flatnonzero((path[: n + 1] >= d_sep + 0.5) & (theta[: n + 1] > 0))
     loosening = _slope(path[loose], force[loose]) if len(loose) >= 2 else float("nan")
-    return BenchPush(float(tension_n), h, path, force, theta, outbound, firmed, separation, loosening)
+    return BenchPush(float(tension_n), h, path, force, theta, outbound, firmed, separation, loosening,
+                     float(max_deflection_mm))
 
 
 def _slope(x: np.ndarray, y: np.ndarray) -> float:
