@@ -46,6 +46,9 @@ MAX_TENDON_STIFFNESS_N_PER_MM = 1e5
 MAX_TORSIONAL_STIFFNESS_NMM_PER_RAD = 1e9
 MAX_MODULUS_MPA = 1e6  # steel is 2e5
 _MAX_TENSION_N = NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_TENSION)]
+# rounded down: 66.667 × 1.5 is written to the node as 100.001 mm/s, which it refuses
+_MAX_TENDON_SPEED_MM_S = math.floor(NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_SPEED)] / NODE_SPEED_MARGIN
+                                    * 1000) / 1000
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,7 +296,7 @@ def _read_group(r: Reader, chain: str, n_joints: int) -> TendonGroupConfig:
         max_tension_n=r.number("max_tension_n", lo=0, lo_open=True, hi=_MAX_TENSION_N),
         # the node's own limit is NODE_SPEED_MARGIN × this, and must stay within what it accepts
         max_speed_mm_s=r.number("max_speed_mm_s", lo=MIN_SPEED_MM_S,
-                                hi=round(NODE_HARD_LIMITS[(NodeKind.TENDON, ParamId.MAX_SPEED)] / NODE_SPEED_MARGIN, 3)),
+                                hi=_MAX_TENDON_SPEED_MM_S),
         max_accel_mm_s2=r.number("max_accel_mm_s2", lo=1, hi=MAX_ACCEL_MM_S2),
         max_jerk_mm_s3=r.number("max_jerk_mm_s3", lo=1, hi=MAX_JERK_MM_S3),
     )

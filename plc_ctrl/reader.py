@@ -416,6 +416,11 @@ def parse_yaml(text: str, name: str = "<yaml>") -> Any:
         raise ConfigError(f"{file}: larger than {MAX_BYTES // 1024} KiB: refused")
     if text.startswith("\ufeff"):
         text = text[1:]
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:  # lone surrogates: only a caller's str can hold them
+        mark = _position_mark(text, e.start, in_bytes=False)
+        raise ConfigError(f"{file}: {_mark(mark)}not valid text: a lone surrogate {text[e.start]!r}") from None
     loader = None
     try:
         _check_structure(text)
@@ -439,12 +444,17 @@ def parse_yaml(text: str, name: str = "<yaml>") -> Any:
 
 def load_yaml(path: str | Path) -> Any:
     """Read one YAML file strictly (see the module doc); ConfigError naming the file if not."""
-    file = _short_file(str(path))
     try:
         with open(path, "rb") as f:
             data = f.read(MAX_BYTES + 1)
     except OSError as e:
-        raise ConfigError(f"{file}: cannot read: {e.strerror or e}") from None
+        raise ConfigError(f"{_short_file(str(path))}: cannot read: {e.strerror or e}") from None
+    return parse_yaml_bytes(data, str(path))
+
+
+def parse_yaml_bytes(data: bytes, name: str = "<yaml>") -> Any:
+    """YAML bytes (UTF-8, at most ``MAX_BYTES``) → data, as ``load_yaml`` reads a file."""
+    file = _short_file(name)
     if len(data) > MAX_BYTES:
         raise ConfigError(f"{file}: larger than {MAX_BYTES // 1024} KiB: refused")
     try:
@@ -454,7 +464,7 @@ def load_yaml(path: str | Path) -> Any:
         column = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
         raise ConfigError(f"{file}: line {line}, column {column}: not UTF-8 text "
                           f"(byte 0x{data[e.start]:02x})") from None
-    return parse_yaml(text, str(path))
+    return parse_yaml(text, name)
 
 
 class _Mark:

@@ -219,7 +219,7 @@ def config_error(d) -> str:
     (("tendon_groups", 0, "max_accel_mm_s2"), 5e-324, "tendon_groups[0].max_accel_mm_s2: must be 0 or at least"),
     (("tendon_groups", 0, "max_accel_mm_s2"), 1e-3, "tendon_groups[0].max_accel_mm_s2: must be in [1, 1e+06], got 0.001"),
     (("tendon_groups", 0, "max_jerk_mm_s3"), 1e300, "tendon_groups[0].max_jerk_mm_s3: must be in [1, 1e+08]"),
-    (("tendon_groups", 0, "max_speed_mm_s"), 1e-9, "tendon_groups[0].max_speed_mm_s: must be in [0.01, 66.667]"),
+    (("tendon_groups", 0, "max_speed_mm_s"), 1e-9, "tendon_groups[0].max_speed_mm_s: must be in [0.01, 66.666]"),
     (("shaft", "max_accel_deg_s2"), 1e-300, "shaft.max_accel_deg_s2: must be in [1, 1e+06], got 1e-300"),
     (("shaft", "max_jerk_deg_s3"), math.inf, "shaft.max_jerk_deg_s3: must be finite, got inf"),
     (("tool_mm",), [math.nan, 0, 0], "chains[0].tool_mm[0]: must be finite, got nan"),
@@ -245,3 +245,26 @@ def test_physical_bounds(where, value, error):
 def test_shipped_configs_are_well_inside_the_bounds():
     for f in sorted(CONFIG_DIR.glob("*.yaml")):
         assert load_config(f).chains
+
+
+def test_text_from_a_caller_with_lone_surrogates_is_refused():
+    with pytest.raises(ConfigError, match=r"^api: line 2, column 4: not valid text: a lone surrogate '\\ud800'$"):
+        parse_yaml("a: 1\nb: \ud800\n", "api")
+
+
+def test_the_highest_accepted_tendon_speed_is_one_the_nodes_accept():
+    # 66.667 mm/s passed the reader, but 1.5 × 66.667 goes to the node as 100.001 > its 100 mm/s
+    from plc_ctrl.control.controller import MoveJoint
+
+    from .conftest import lockstep
+
+    d = base()
+    for g in d["chains"][0]["tendon_groups"]:
+        g.update(max_speed_mm_s=66.666, max_accel_mm_s2=1e6, max_jerk_mm_s3=1e8)
+    with pytest.raises(ConfigError, match=r"max_speed_mm_s: must be in \[0.01, 66.666\], got 66.667"):
+        parse_config({**d, "chains": [{**d["chains"][0], "tendon_groups": [
+            {**d["chains"][0]["tendon_groups"][0], "max_speed_mm_s": 66.667}, *d["chains"][0]["tendon_groups"][1:]]}]})
+    cfg = parse_config(d, "robot.yaml")
+    result, _, _ = lockstep(cfg, [MoveJoint("arm", 5, cfg.chains[0].tooth_rad)])
+    assert result["state"] == "STOPPED" and result["fault"] is None
+    assert result["q_deg_true"][4] == pytest.approx(36.0)

@@ -234,7 +234,7 @@ def test_status_frames_encode_whatever_the_sensor_says():
 def test_config_holds_limits_to_what_the_nodes_accept():
     d = yaml.safe_load(config_path("gripper.yaml").read_text())
     d["chains"][0]["tendon_groups"][0]["max_speed_mm_s"] = 80  # 1.5 × 80 = 120 > the node's 100
-    with pytest.raises(ConfigError, match=r"tendon_groups\[0\].max_speed_mm_s: must be in \[0.01, 66.667\], got 80"):
+    with pytest.raises(ConfigError, match=r"tendon_groups\[0\].max_speed_mm_s: must be in \[0.01, 66.666\], got 80"):
         parse_config(d, "robot.yaml")
     d = yaml.safe_load(config_path("gripper.yaml").read_text())
     d["chains"][0]["tendon_groups"][0]["released_position_mm"] = -8
