@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from plc_ctrl.config import ConfigError, RobotConfig, _Reader, load_yaml
+from plc_ctrl.config import ConfigError, RobotConfig
+from plc_ctrl.reader import Reader as _Reader, load_yaml
 from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.control.goals.kinds import Goal
 from plc_ctrl.control.planner import PlanError

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
-from plc_ctrl.config import RESERVED_TENSIONS, ChainConfig, ConfigError, RobotConfig, _Reader
+from plc_ctrl.config import RESERVED_TENSIONS, ChainConfig, ConfigError, RobotConfig
+from plc_ctrl.reader import Reader as _Reader
 from plc_ctrl.control.goals.kinds import (
     AUTO,
     KEEP_LOAD,
@@ -45,21 +46,12 @@ def read_chain(s: _Reader, cfg: RobotConfig) -> ChainConfig:
 
 
 def read_tooth(s: _Reader, key: str, v: Any, teeth: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1e6:
-        s.fail(f"must be an angle in degrees, got {v!r}", key)
+    v = s.check_number(v, key, lo=-MAX_TURN_DEG, hi=MAX_TURN_DEG)
     try:
         return angle_to_tooth(math.radians(v), teeth)
     except PlanError:
         s.fail(f"must be a multiple of {360 / teeth:g}° (a tooth), got {v:g}", key)
         raise
-
-
-def read_vec3(s: _Reader, key: str, limit: float, default: Any = ...) -> tuple[float, float, float]:
-    v = s.sequence(key, default)
-    if (len(v) != 3 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)
-            or not all(math.isfinite(x) and abs(x) <= limit for x in v)):
-        s.fail(f"must be three finite numbers [x, y, z] within ±{limit:g}, got {v!r}", key)
-    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def read_load(s: _Reader, cfg: RobotConfig, chain: ChainConfig | None):
@@ -72,9 +64,9 @@ def read_load(s: _Reader, cfg: RobotConfig, chain: ChainConfig | None):
     lr = s.child("load")
     if lr.has("chain") or chain is None:
         chain = read_chain(lr, cfg)
-    force = read_vec3(lr, "force_n", MAX_FORCE_N)
+    force = lr.vec3("force_n", bound=MAX_FORCE_N)
     unit = lr.integer("unit", 0, lo=0, hi=chain.n_joints)
-    offset = read_vec3(lr, "offset_mm", MAX_LENGTH_MM, [0.0, 0.0, 0.0])
+    offset = lr.vec3("offset_mm", [0.0, 0.0, 0.0], bound=MAX_LENGTH_MM)
     lr.finish()
     return DeclaredLoad(chain.name, force, unit, offset)
 
@@ -166,7 +158,7 @@ def _set_estimate(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
 
 def _locate(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
     chain = read_chain(s, cfg)
-    tip = read_vec3(s, "tip_mm", MAX_LENGTH_MM)
+    tip = s.vec3("tip_mm", bound=MAX_LENGTH_MM)
     tol = s.number("tolerance_mm", 1.0, lo=0, lo_open=True, hi=100)
     return Locate(chain.name, tip, tol, where, read_load(s, cfg, chain))
 
