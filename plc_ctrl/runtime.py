@@ -37,6 +37,10 @@ class SessionOptions:
     wrap_host_bus: Callable[[Any], Any] | None = None  # e.g. a fault-injecting wrapper
     scenario: Any = None  # plc_ctrl.sim.scenario.Scenario: bus faults, plant faults, loads, screws
     clear_node_faults_at_start: bool = False  # plcd --clear-faults
+    # a simulated robot that kept its state (a restart against the same robot, in tests), and
+    # how far its clock is ahead of this session's (the new host's clock starts at 0)
+    sim_robot: Any = None
+    sim_clock_offset_s: float = 0.0
 
 
 class Session:
@@ -65,7 +69,10 @@ class Session:
         channel = opts.channel or new_virtual_channel()
         self.sim: SimRobot | None = None
         self.sim_port: BusPort | None = None
-        if opts.sim:
+        if opts.sim_robot is not None:
+            self.sim = opts.sim_robot
+            self.sim_port = BusPort(open_bus("virtual", channel))
+        elif opts.sim:
             kw = {} if opts.sim_protocol_version is None else {"protocol_version": opts.sim_protocol_version}
             self.sim = SimRobot(cfg, {k: np.array(v) for k, v in q0.items()}, **kw)
             self.sim_port = BusPort(open_bus("virtual", channel))
@@ -108,8 +115,9 @@ class Session:
         if self.fault_bus is not None:
             self.fault_bus.pump()  # release delayed frames that fell due, even on a quiet tick
         if self.sim is not None and self.sim_port is not None:
-            self.sim.receive(self.sim_port.recv_all(), now_s)
-            self.sim_port.send(self.sim.step(now_s))
+            sim_now = now_s + self.opts.sim_clock_offset_s
+            self.sim.receive(self.sim_port.recv_all(), sim_now)
+            self.sim_port.send(self.sim.step(sim_now))
         frames_in = self.host_port.recv_all()
         if self.journal is not None:
             self.controller.ack_journal(self.journal.durable_seq, self.journal.errors[-1] if self.journal.errors else None)

@@ -344,7 +344,7 @@ def test_tension_setpoint_round_trips_in_python_and_c(harness):  # noqa: F811
 def test_invariant_checker_holds_tension_setpoints_to_the_group_limits():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     checker = InvariantChecker(cfg)
-    session = SimpleNamespace(sim=SimpleNamespace(last_steps=[]), controller=SimpleNamespace(joints={}))
+    session = SimpleNamespace(sim=SimpleNamespace(last_steps=[], chains={}), controller=SimpleNamespace(joints={}))
 
     def check(position_mm, tension_n):
         checker(session, 0.0, [encode("TendonSetpoint", 1, position_mm=position_mm, mode=2, counter=1,

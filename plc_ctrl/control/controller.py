@@ -27,10 +27,11 @@ from .estimate import Estimate
 from .goals import Executor, executor_for
 from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, Wait
 from .nodes import NodeMonitor, NodeSupervisor, fault_names
+from .locking import PENDING, Locking
 from .overload import TendonWatch
 from .planner import moves_hold_problem, programmed_hold_problem
 from .states import JointModel, RobotModel, begin_trigger, make_joint_machine, make_robot_machine, phase_trigger
-from .tendons import TendonDriver, tension_tolerance_n
+from .tendons import TendonDriver
 
 __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLoad", "NodeMonitor"]
 
@@ -54,6 +55,7 @@ class Controller:
         self.tendons: dict[str, TendonDriver] = {
             g.name: TendonDriver(g, target_tension_n=g.locked_tension_n) for g in cfg.groups}
         self.watch = TendonWatch(self)
+        self.locking = Locking(self)
         self.estimate = estimate if estimate is not None else Estimate(cfg, q_rad)
 
         self.shaft_cmd_rad: dict[str, float] = {}
@@ -215,6 +217,7 @@ class Controller:
         prev = self.state
         self.robot.fault()  # type: ignore[attr-defined]
         self.holding = True
+        self.locking.drop()
         self.hold_at_measured()
         if self._exec is not None:
             self._exec.on_fault(self._now_s)
@@ -234,6 +237,7 @@ class Controller:
 
     # -- the robot-level machine -------------------------------------------------------------
     def _update(self, now_s: float, clear: bool) -> None:
+        self.watch.observe(now_s)
         top = self.top_state
         if top in ("CONFIGURING", "ENABLING", "PREPARING", "IDLE", "EXECUTING"):
             problem = self.supervisor.health(now_s, top)
@@ -342,35 +346,86 @@ class Controller:
 
     # -- start-up: lock every tendon that is not locked --------------------------------------
     def _start_prepare(self, now_s: float) -> None:
+        """Every group below its lock tension is locked again at its programmed tension. Joints
+        that could have moved meanwhile become uncertain: a group found below its engage
+        tension (free), an estimate off its teeth (a fault or clear mid-move). Such a joint, when
+        it is the only one free in its chain, is first turned to the tooth nearest its guess, so
+        the rings mesh instead of sitting tooth on tooth."""
         self._prepare = {}
+        self._align: dict[str, tuple[TendonGroupConfig, Any, float, float]] = {}
         for c in self.cfg.chains:
+            unlocked = [g for g in c.groups if self.tension(g) < g.lock_tension_min_n]
             for g in c.groups:
                 tension = self.tension(g)
-                if tension >= g.lock_tension_min_n:
+                if g not in unlocked:
                     if any(self.joints[(c.name, j)].state != "LOCKED" for j in g.joints):  # type: ignore[attr-defined]
                         self.commit_lock(c, g, now_s)  # e.g. a fault struck before the release took hold
                     continue
+                if tension < g.engage_tension_n:
+                    self.doubt(c.name, g.joints, f"found free at start-up (tendon at {tension:.1f} N): it could have "
+                               f"moved", now_s)
                 for j in g.joints:
                     jm = self.joints[(c.name, j)]
-                    if jm.state == "LOCKED":  # type: ignore[attr-defined]
-                        jm.found_free()  # type: ignore[attr-defined]  # below the lock tension: lock it again
-                self.lock_group(c, g, now_s)
-                self._prepare[g.name] = (c, g)
+                    if jm.state in ("LOCKED", "LOOSENING", "LOCKING"):  # type: ignore[attr-defined]
+                        jm.found_free()  # type: ignore[attr-defined]
+                    if self.estimate.off_tooth_rad(c.name, j) > 1e-6:
+                        self.doubt(c.name, [j], "locked at start-up from an angle off its teeth (a fault or clear "
+                                   "mid-move?): its angle is dead-reckoned", now_s)
                 self.event("locking_at_start", chain=c.name, group=g.name, tension_n=tension)
+                j = g.joints[0]
+                if (len(unlocked) == 1 and not g.is_multi_joint and tension < self.cfg.safety.free_tension_n
+                        and self.estimate.off_tooth_rad(c.name, j) > 1e-6):
+                    self._start_align(c, g, now_s)
+                else:
+                    self.lock_group(c, g, now_s)
+                    self._prepare[g.name] = (c, g)
         self._phase_start_s = now_s
 
+    def _start_align(self, c: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
+        from .moves import shaft_limits
+        from .trajectory import Move
+
+        j = g.joints[0]
+        q = self.estimate.q_rad[c.name][j - 1]
+        d = round(q / c.tooth_rad) * c.tooth_rad - q
+        start = self.shaft_angle(c)
+        self.shaft_cmd_rad[c.name] = start
+        jm = self.joints[(c.name, j)]
+        if jm.state == "FREE":  # type: ignore[attr-defined]  # (still ROTATING if a fault struck mid-turn)
+            jm.rotate()  # type: ignore[attr-defined]
+        self._align[c.name] = (g, Move(start, start + d, shaft_limits(c), now_s), start, q)
+        self.event("aligning_at_start", chain=c.name, joint=j, delta_deg=round(math.degrees(d), 4))
+
+    def _tick_align(self, now_s: float) -> bool:
+        """Advance the start-up alignments; False when one faulted."""
+        for name, (g, mv, start, q0) in list(self._align.items()):
+            c = self.cfg.chain(name)
+            self.shaft_cmd_rad[name] = mv.position_at(now_s)
+            measured = self.shaft_angle(c)
+            self.estimate.q_rad[name][g.joints[0] - 1] = q0 + (measured - start)
+            settled = mv.done(now_s) and self.last_shaft_sent.get(name) == mv.target
+            if settled and abs(measured - mv.target) <= c.shaft.position_tolerance_rad:
+                del self._align[name]
+                self.lock_group(c, g, now_s)
+                self._prepare[g.name] = (c, g)
+            elif now_s - self._phase_start_s > mv.duration_s + self.cfg.safety.rotate_timeout_s:
+                self.fault(f"chain {name!r} joint {g.joints[0]}: shaft did not reach the nearest tooth at start-up "
+                           f"(at {math.degrees(measured):.2f}°)")
+                return False
+        return True
+
     def _prepare_done(self, now_s: float) -> bool:
+        if not self._tick_align(now_s):
+            return False
         for name, (c, g) in list(self._prepare.items()):
             progress = self.advance_lock(c, g, now_s, self._phase_start_s)
             if progress == "locked":
                 del self._prepare[name]
-                if not self.verify_meshed(c, g, now_s):
-                    return False
                 self.commit_lock(c, g, now_s)
-            elif progress not in ("locking", "settling"):
+            elif progress not in PENDING:
                 self.fault(f"did not lock at start-up: {progress}")
                 return False
-        return not self._prepare
+        return not self._prepare and not self._align
 
     # -- goals -------------------------------------------------------------------------------
     def _abort_goals(self, why: str) -> None:
@@ -498,54 +553,23 @@ class Controller:
                 jm.lock()  # type: ignore[attr-defined]
 
     def advance_lock(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float, since_s: float) -> str:
-        """One tick of a lock begun with ``lock_group`` at ``since_s``: "locking" while the tension
-        ramps, "settling" once it is reached and the actuator holds where it stands (two fresh
-        status samples), "locked" when they confirm it; a fault reason when it does not happen."""
-        drv, mon = self.tendons[g.name], self.nodes[g.node_id]
-        t = self.tension(g)
-        if drv.ramp_kind == "lock":
-            if drv.ramp_done(now_s) and drv.lock_reached(t):
-                pos = self.tendon_position(g)
-                drv.hold(pos if pos is not None else drv.expected_position_mm(t))
-                drv.settle_from = mon.samples
-                return "settling"
-            if now_s - since_s > drv.ramp_duration_s() + self.cfg.safety.lock_timeout_s:
-                return (f"chain {chain.name!r}: tendon {g.name!r} did not reach {drv.target_tension_n:g} N "
-                        f"(tension {t:.1f} N)")
-            return "locking"
-        if mon.samples - drv.settle_from < 2:
-            return "settling"
-        if t < min(g.engage_tension_n, drv.target_tension_n - tension_tolerance_n(drv)):
-            return f"chain {chain.name!r}: tendon {g.name!r} did not hold its lock (tension {t:.1f} N)"
-        return "locked"
+        """One tick of a lock begun at ``since_s`` (``locking.Locking``): one of ``locking.PENDING``,
+        "locked", or a reason to fault."""
+        return self.locking.advance(chain, g, now_s, since_s)
 
-    def verify_meshed(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> bool:
-        """After a lock: does the tendon sit where meshed rings put it at this tension? Short by
-        about a tooth height per ring: a ring sits tooth on tooth (its joints become uncertain,
-        and the watch sees the group as not holding). Short by more than all its rings could
-        explain: the position and the tension disagree — a stuck actuator or a lying load cell —
-        which is a fault. False when it faulted."""
-        pos = self.tendon_position(g)
-        if pos is None:
-            return True
-        t = self.tension(g)
-        drv = self.tendons[g.name]
-        short_mm = drv.expected_position_mm(t) - pos
-        h = self.watch.tooth_height_mm(g)
-        limit_mm = len(g.joints) * h + self.cfg.safety.tendon_tracking_tolerance_mm
-        if short_mm > limit_mm:
-            self.doubt(chain.name, g.joints, f"tendon {g.name!r} position and tension disagree", now_s)
-            self.fault(f"chain {chain.name!r} tendon {g.name!r}: at {pos:.2f} mm it reads {t:.1f} N, which meshed "
-                       f"rings give at {drv.expected_position_mm(t):.2f} mm: {short_mm:.2f} mm short, more than "
-                       f"its rings' tooth height explains ({limit_mm:.2f} mm): a stuck actuator or a lying load cell?")
-            return False
-        if short_mm > 0.5 * h:
-            reason = (f"relocked tooth on tooth: tendon {g.name!r} {short_mm:.2f} mm short of its meshed position "
-                      f"at {t:.1f} N")
-            self.doubt(chain.name, g.joints, reason, now_s)
-            self.event("relock_tooth_on_tooth", level="warning", chain=chain.name, group=g.name,
-                       joints=list(g.joints), short_mm=round(short_mm, 3), tension_n=round(t, 2))
-        return True
+    def adopt(self, chain: str, q_rad: dict[int, float], by: str, now_s: float) -> None:
+        """Joints are known again, at these angles (someone looked, or a measured tip located them)."""
+        for j, q in sorted(q_rad.items()):
+            self.estimate.trust(chain, j, q)
+            self.estimate.in_motion.discard((chain, j))
+        self.event("joint_known", chain=chain, joints=sorted(q_rad), by=by,
+                   q_deg=[round(math.degrees(q_rad[j]) % 360.0, 6) for j in sorted(q_rad)])
+        self.journal(by)
+
+    def geometry(self, chain: ChainConfig):
+        from .overload import _geometry
+
+        return _geometry(chain)
 
     def doubt(self, chain: str, joints, reason: str, now_s: float) -> list[int]:
         """Make joints uncertain, say so, and journal it."""
@@ -596,12 +620,14 @@ class Controller:
             return []
         for d in self.tendons.values():
             d.sample(self._now_s)
+        shaft_mode = {c.name: self._shaft_mode(c) for c in self.cfg.chains}
         for c in self.cfg.chains:  # invariant 1 first, so every frame of the tick agrees on the mode
             shaft = self.shaft_cmd_rad.get(c.name)
-            if (shaft is not None and not self.holding
+            if (shaft is not None and shaft_mode[c.name] == Mode.POSITION
                     and shaft != self.last_shaft_sent.get(c.name, shaft) and not safety.shaft_may_turn(c, self.joints)):
                 self.fault(f"chain {c.name!r}: shaft commanded to turn while not exactly one single-joint "
                            f"group is free and rotating (invariant 1)")
+                shaft_mode = {name: Mode.HOLD for name in shaft_mode}
         out = []
         counter = self._counter
         self._counter = (self._counter + 1) & 0xFF
@@ -619,14 +645,28 @@ class Controller:
                 tension = round(drv.tension_n, 2) if mode == Mode.TENSION else 0.0
                 out.append(encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(mode),
                                   counter=counter, tension_n=tension))
+            mode = shaft_mode[c.name]
+            if mode == Mode.HOLD:  # the value only has to be near the motor (the node checks jumps)
+                measured = self.nodes[c.shaft.node_id].status.get("angle_rad")
+                if measured is not None:
+                    self.shaft_cmd_rad[c.name] = float(measured)
             shaft = self.shaft_cmd_rad.get(c.name)
             if shaft is None:
                 continue
             self.last_shaft_sent[c.name] = shaft
-            mode = Mode.HOLD if self.holding else Mode.POSITION
             out.append(encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(mode),
                               counter=counter))
         return out
+
+    def _shaft_mode(self, chain: ChainConfig) -> Mode:
+        """POSITION only while a joint of the chain is rotating; otherwise HOLD: the motor keeps
+        where it is, so a relock camming its ring onto a tooth (which back-drives the motor) never
+        leaves the motor fighting a stale target against locked joints."""
+        if self.holding:
+            return Mode.HOLD
+        rotating = any(self.joints[(chain.name, j)].state == "ROTATING"  # type: ignore[attr-defined]
+                       for j in range(1, chain.n_joints + 1))
+        return Mode.POSITION if rotating else Mode.HOLD
 
     def event(self, event: str, level: str = "info", **fields: Any) -> None:
         self._events.append({"t": round(self._now_s, 6), "event": event, "level": level, **fields})

@@ -8,8 +8,9 @@
   reckoned from the *measured* shaft angle.
 - LOCK: the group is pulled back, in TENSION mode, to the tension it had before the move.
 - VERIFY: the actuator holds where the tension was reached and two fresh status samples confirm
-  the lock; the estimate snaps to its tooth, which must be the planned one; the joint leaves
-  ``in_motion`` and the step is committed (journaled).
+  the lock, and the rings meshed (``locking.py``: a ring tooth on tooth is seated first); the
+  estimate snaps to its tooth, which must be the planned one; the joint leaves ``in_motion`` and
+  the step is committed (journaled).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING
 
 from plc_ctrl.config import ChainConfig, TendonGroupConfig
 
+from .locking import PENDING
 from .planner import JointMove
 from .trajectory import AxisLimits, Move
 
@@ -150,7 +152,7 @@ class JointMover:
 
     def _tick_lock(self, now_s: float) -> None:
         progress = self.ctl.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
-        if progress == "settling":
+        if progress in ("settling", "seating"):
             self._enter("VERIFY", now_s)
         elif progress != "locking":
             self.ctl.fault(f"joint {self.move.joint}: {progress}")
@@ -158,12 +160,10 @@ class JointMover:
     def _tick_verify(self, now_s: float) -> None:
         ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
         progress = ctl.advance_lock(chain, group, now_s, self.phase_start_s)
-        if progress == "settling":
+        if progress in PENDING:
             return
         if progress != "locked":
             ctl.fault(f"joint {mv.joint}: {progress}")
-            return
-        if not ctl.verify_meshed(chain, group, now_s):
             return
         teeth = ctl.commit_lock(chain, group, now_s)
         self.done = True

@@ -107,6 +107,7 @@ class NodeSupervisor:
         self.commands: list[Frame] = []  # lifecycle and parameter frames for this tick
         self._dbc_hash = dbc_hash_u32()
         self._phase_since_s = 0.0
+        self._clearing = False  # an operator's clear: faults the nodes show in this handshake are cleared
 
     def take_commands(self) -> list[Frame]:
         out, self.commands = self.commands, []
@@ -165,7 +166,12 @@ class NodeSupervisor:
                 self._event("clear_faults_at_start", level="warning", node=mon.node_id, name=mon.name,
                             faults=fault_names(mon.faults))
                 self._command(mon, Command.CLEAR_FAULTS, now_s)
+            elif (self._clearing and mon.seen and mon.state == NodeState.FAULT
+                  and now_s - mon.command_sent_s >= ENABLE_RETRY_S):
+                # a clear sent before the node's heartbeat showed its fault (an e-stop a tick ago)
+                self._command(mon, Command.CLEAR_FAULTS, now_s)
         if all(self._ready_to_configure(m) for m in self.nodes.values()):
+            self._clearing = False
             return True, None
         timeout = self.cfg.safety.connect_timeout_s
         if now_s - self._phase_since_s > timeout:
@@ -305,6 +311,7 @@ class NodeSupervisor:
             mon.identify_asked_s = -math.inf
             mon.params_todo = []
         self._phase_since_s = now_s
+        self._clearing = True
 
     # -- health, every tick once configured -----------------------------------------------------
     def health(self, now_s: float, top_state: str) -> str | None:

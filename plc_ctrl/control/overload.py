@@ -125,8 +125,34 @@ class TendonWatch:
                 "moment_nmm": round(2.0 * geometry.fulcrum_mm * held + k_rot * theta, 1),
                 "tooth_height_mm": self.tooth_height_mm(g)}
 
+    def observe(self, now_s: float) -> None:
+        """What the rise says, in every state (a fault holds the robot, the load goes on):
+        rings tipping, teeth that may have skipped (those joints become uncertain)."""
+        ctl = self.ctl
+        for c in ctl.cfg.chains:
+            for g in c.groups:
+                w = self._w[g.name]
+                if not self._held(c, g):
+                    continue
+                if w.rising >= 2 and not w.tipping:
+                    w.tipping = True
+                    ctl.stats["overloads"] += 1
+                    ctl.event("ring_tipping", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
+                              tension_n=round(w.tension_n, 2), **self.estimate(c, g))
+                if w.skip >= 2 and not w.skipped:
+                    w.skipped = True
+                    est = self.estimate(c, g)
+                    reason = (f"teeth may have skipped: ring lift up to {est['lift_mm']:g} mm ≥ tooth height "
+                              f"{est['tooth_height_mm']:g} mm (opening moment ~{est['moment_nmm']:g} N·mm)")
+                    ctl.event("teeth_may_have_skipped", level="warning", chain=c.name, group=g.name,
+                              joints=list(g.joints), **est)
+                    ctl.doubt(c.name, g.joints, reason, now_s)
+                if w.tipping and w.settled >= 2:
+                    w.tipping = w.skipped = False
+                    ctl.event("ring_tipping_cleared", chain=c.name, group=g.name, tension_n=round(w.tension_n, 2))
+
     def check(self, now_s: float) -> bool:
-        """Run the checks; False when one latched a fault."""
+        """The faults (while the robot runs): False when one latched."""
         ctl = self.ctl
         mover = ctl.active_mover()
         for c in ctl.cfg.chains:
@@ -150,32 +176,10 @@ class TendonWatch:
                               f"({w.tension_n:.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
                               f"joints {list(g.joints)} may be free")
                     return False
-                if not self._tipping(c, g, w, now_s, mover):
+                if w.tipping and mover is not None and mover.move.chain == c.name:
+                    ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is "
+                              f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
                     return False
-        return True
-
-    def _tipping(self, c: ChainConfig, g: TendonGroupConfig, w: _Watch, now_s: float, mover) -> bool:
-        ctl = self.ctl
-        if w.rising >= 2 and not w.tipping:
-            w.tipping = True
-            ctl.stats["overloads"] += 1
-            ctl.event("ring_tipping", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
-                      tension_n=round(w.tension_n, 2), **self.estimate(c, g))
-        if w.skip >= 2 and not w.skipped:
-            w.skipped = True
-            est = self.estimate(c, g)
-            reason = (f"teeth may have skipped: ring lift up to {est['lift_mm']:g} mm ≥ tooth height "
-                      f"{est['tooth_height_mm']:g} mm (opening moment ~{est['moment_nmm']:g} N·mm)")
-            ctl.event("teeth_may_have_skipped", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
-                      **est)
-            ctl.doubt(c.name, g.joints, reason, now_s)
-        if w.tipping and mover is not None and mover.move.chain == c.name:
-            ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is free "
-                      f"(tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
-            return False
-        if w.tipping and w.settled >= 2:
-            w.tipping = w.skipped = False
-            ctl.event("ring_tipping_cleared", chain=c.name, group=g.name, tension_n=round(w.tension_n, 2))
         return True
 
 

@@ -28,8 +28,10 @@ JOINT_TRANSITIONS = [
     {"trigger": "rotate", "source": "FREE", "dest": "ROTATING"},
     {"trigger": "lock", "source": ["LOOSENING", "FREE", "ROTATING"], "dest": "LOCKING"},
     {"trigger": "locked", "source": "LOCKING", "dest": "LOCKED"},
-    # start-up: a joint found slack is FREE until the controller has locked it
-    {"trigger": "found_free", "source": "LOCKED", "dest": "FREE"},
+    # a ring relocked tooth on tooth is pressed, not meshed: the shaft turns it into a gap
+    {"trigger": "seat", "source": "LOCKING", "dest": "ROTATING"},
+    # start-up: a joint found slack (or left half-way by a fault) is FREE until it is locked
+    {"trigger": "found_free", "source": ["LOCKED", "LOOSENING", "LOCKING"], "dest": "FREE"},
 ]
 
 # the phases of one joint move, as children of the goal kinds that move joints

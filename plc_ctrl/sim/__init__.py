@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, Frame, ProtocolError, decode
@@ -85,6 +87,9 @@ class SimRobot:
             elif f.kind == "sensor_bias":
                 node = self.nodes[f.node]  # type: ignore[index]
                 node.sensor_offset[f.signal] = node.sensor_offset.get(f.signal, 0.0) + f.value  # type: ignore[index]
+            elif f.kind == "hand_turn" and i not in self._spiked:
+                self._spiked.add(i)
+                self.chains[f.chain].turn_by_hand(f.joint, math.radians(f.value), now_s)  # type: ignore[index, arg-type]
             elif f.kind == "sensor_spike" and i not in self._spiked:
                 node = self.nodes[f.node]  # type: ignore[index]
                 if node.status_due(now_s):

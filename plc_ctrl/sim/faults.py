@@ -7,6 +7,9 @@ Each fault is active on ``[start_s, end_s)``. Kinds:
 - ``jammed_joint``  (chain, joint): the joint will not turn; driving it stalls the shaft.
 - ``sensor_bias``   (node, signal, value): a constant offset on one status signal.
 - ``sensor_spike``  (node, signal, value): the offset only on the first status sample in the window.
+- ``hand_turn``     (chain, joint, value): someone turns the joint by ``value`` degrees by hand, once,
+                    at ``start_s`` — only if its ring is not meshed then (a locked joint does not
+                    give); the motor is back-driven through the shaft.
 
 Signals: ``tension_n`` or ``position_mm`` (tendon nodes), ``angle_rad`` or ``torque_nmm`` (shaft).
 """
@@ -22,7 +25,8 @@ from plc_ctrl.reader import ConfigError, Reader, short_repr
 if TYPE_CHECKING:
     from . import SimRobot
 
-KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike")
+KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike", "hand_turn")
+MAX_HAND_TURN_DEG = 3600.0
 MAX_TIME_S = 1e6  # start_s, end_s: about eleven days of simulated time
 MAX_SENSOR_OFFSET = 1e4  # N, mm, rad or N·mm: beyond what any status signal can carry
 SIGNALS = {"tension_n", "position_mm", "angle_rad", "torque_nmm"}
@@ -55,9 +59,11 @@ def parse_plant_fault(r: Reader) -> PlantFault:
         f["group"] = r.string("group")
     elif kind == "stuck_actuator":
         f["node"] = r.integer("node", lo=1, hi=127)
-    elif kind == "jammed_joint":
+    elif kind in ("jammed_joint", "hand_turn"):
         f["chain"] = r.string("chain")
         f["joint"] = r.integer("joint", lo=1, hi=1000)
+        if kind == "hand_turn":
+            f["value"] = r.number("value", lo=-MAX_HAND_TURN_DEG, hi=MAX_HAND_TURN_DEG)
     else:
         f["node"] = r.integer("node", lo=1, hi=127)
         f["signal"] = r.choice("signal", sorted(SIGNALS), what="signal")

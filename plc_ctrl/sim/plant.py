@@ -72,6 +72,7 @@ class SimChain:
         self._capture_rad = np.array([u.capture_window_rad for u in cfg.units])
         self.perched = np.zeros(n, dtype=bool)
         self.perch_events: list[tuple[float, int, float]] = []  # (t, joint, misalignment rad)
+        self.hand_turns: list[tuple[float, int, float]] = []  # (t, joint, rad) turns that took
         groups = cfg.groups
         self._slack_mm = np.array([g.slack_position_mm for g in groups], dtype=float)
         self._stiffness_n_per_mm = np.array([g.stiffness_n_per_mm for g in groups], dtype=float)
@@ -194,6 +195,21 @@ class SimChain:
         at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
         self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
         return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
+
+    def turn_by_hand(self, joint: int, delta_rad: float, now_s: float) -> bool:
+        """Someone turns a joint: it gives only if its ring is not meshed. The shaft, fixed to the
+        last unit, winds by the turn; past the motor's torque limit the motor is back-driven."""
+        if self.engaged[joint - 1]:
+            return False
+        self.q_rad[joint - 1] += delta_rad
+        self.twist_rad -= delta_rad
+        k = self.cfg.shaft.torsional_stiffness_nmm_per_rad
+        limit = self.shaft.torque_limit_nmm / k
+        excess = self.twist_rad - max(-limit, min(limit, self.twist_rad))
+        self.twist_rad -= excess
+        self.shaft.angle_rad -= excess
+        self.hand_turns.append((now_s, joint, delta_rad))
+        return True
 
     def _joint_turn_rad(self, joint: int, torque_nmm: float, k_nmm_per_rad: float) -> float:
         """How far the free joint turns under the shaft's torque: until the twist left in the

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .kinds import MoveJoint, Reconfigure, RotateJoint, SetStiffness, Wait
+from .estimate_goals import LocateExecutor, SetEstimateExecutor
+from .kinds import Locate, MoveJoint, Reconfigure, RotateJoint, SetEstimate, SetStiffness, Wait
 from .reconfigure import ReconfigureExecutor, TurnExecutor
 from .stiffness import StiffnessExecutor
 from .wait import WaitExecutor
@@ -19,6 +20,8 @@ EXECUTORS: dict[type, type] = {
     RotateJoint: TurnExecutor,
     SetStiffness: StiffnessExecutor,
     Wait: WaitExecutor,
+    SetEstimate: SetEstimateExecutor,
+    Locate: LocateExecutor,
 }
 
 

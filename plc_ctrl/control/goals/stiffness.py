@@ -14,6 +14,7 @@ import numpy as np
 
 from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
 
+from ..locking import PENDING
 from ..overload import first_overload, required_tensions_n
 from ..tendons import TendonDriver
 from .base import Executor
@@ -168,13 +169,11 @@ class StiffnessExecutor(Executor):
             progress = ctl.advance_lock(self.chain, grp, now_s, self.since_s)
             if progress == "locked":
                 del self.pending[name]
-                if not ctl.verify_meshed(self.chain, grp, now_s):
-                    return
                 if how == "lock":
                     ctl.commit_lock(self.chain, grp, now_s)
                 else:
                     ctl.event("stiffness_set", chain=self.chain.name, group=name, tension_n=round(ctl.tension(grp), 2))
-            elif progress not in ("locking", "settling"):
+            elif progress not in PENDING:
                 ctl.fault(progress)
                 return
         if not self.pending:

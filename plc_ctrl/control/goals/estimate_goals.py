@@ -1,0 +1,80 @@
+"""Recovery goals: make uncertain joints known again.
+
+- ``set_estimate: {chain, q_deg}`` (state ESTIMATE): someone looked; those joints are at those
+  angles (``null`` leaves a joint as it is). The joints must be locked: a slack joint would not
+  stay where it was seen.
+- ``locate: {chain, tip_mm, tolerance_mm}`` (state LOCATE): a measured tool tip. Every tooth
+  configuration whose tip is within the tolerance and which agrees with every known joint: one →
+  adopted, its joints known; several → listed in an event, the joints stay uncertain.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .base import Executor
+from .kinds import Locate, SetEstimate
+
+
+class SetEstimateExecutor(Executor):
+    state = "ESTIMATE"
+
+    def start(self, now_s: float) -> None:
+        ctl, g = self.ctl, self.goal
+        assert isinstance(g, SetEstimate)
+        chain = ctl.cfg.chain(g.chain)
+        joints = [j for j, q in enumerate(g.q_rad, start=1) if q is not None]
+        for j in joints:
+            drv = ctl.tendons[chain.group_of_joint(j).name]
+            if drv.slack or ctl.joints[(chain.name, j)].state != "LOCKED":  # type: ignore[attr-defined]
+                self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
+                            f"{'is slack' if drv.slack else 'is moving'}): lock it before saying where it is")
+                return
+        ctl.event("goal_started", where=g.where, kind="set_estimate", chain=chain.name, joints=joints)
+        ctl.adopt(chain.name, {j: g.q_rad[j - 1] for j in joints}, "set_estimate", now_s)
+        self.needed = {chain.name: set(joints)}
+        self.joints = joints
+        self.finish()
+
+    def fields(self) -> dict:
+        return {"chain": self.goal.chain, "joints_known": list(getattr(self, "joints", []))}
+
+
+class LocateExecutor(Executor):
+    state = "LOCATE"
+
+    def start(self, now_s: float) -> None:
+        from plc_ctrl.model.locate import locate_configurations
+
+        ctl, g = self.ctl, self.goal
+        assert isinstance(g, Locate)
+        chain = ctl.cfg.chain(g.chain)
+        est = ctl.estimate
+        known = np.array([q if est.known(chain.name, j) else np.nan
+                          for j, q in enumerate(est.q_rad[chain.name], start=1)], float)
+        self.unknown = [j for j in range(1, chain.n_joints + 1) if not est.known(chain.name, j)]
+        res = locate_configurations(ctl.geometry(chain), np.asarray(g.tip_mm, float), g.tolerance_mm, known)
+        self.matches = int(res.count)
+        listed = [[round(math.degrees(x) % 360.0, 6) for x in q] for q in res.q_rad]
+        ctl.event("locate", where=g.where, chain=chain.name, tip_mm=list(g.tip_mm), tolerance_mm=g.tolerance_mm,
+                  unknown=self.unknown, matches=self.matches, exact_count=bool(res.exact_count),
+                  configurations=listed, best_error_mm=round(float(res.best_error_mm), 4))
+        if self.matches == 1 and res.exact_count:
+            q = res.q_rad[0]
+            ctl.adopt(chain.name, {j: float(q[j - 1]) for j in self.unknown}, "locate", now_s)
+            self.needed = {chain.name: set(self.unknown)}
+            self.finish()
+        elif self.matches == 0:
+            self.fail(f"chain {chain.name!r}: no tooth configuration that agrees with the known joints puts the tip "
+                      f"within {g.tolerance_mm:g} mm of {list(g.tip_mm)} (nearest {float(res.best_error_mm):.2f} mm)")
+        else:
+            more = "" if res.exact_count else "at least "
+            self.fail(f"chain {chain.name!r}: {more}{self.matches} tooth configurations fit the tip within "
+                      f"{g.tolerance_mm:g} mm: joints {self.unknown} stay uncertain (a smaller tolerance, or "
+                      f"set_estimate on some of them, may tell them apart)")
+
+    def fields(self) -> dict:
+        return {"chain": self.goal.chain, "matches": getattr(self, "matches", None),
+                "unknown": list(getattr(self, "unknown", []))}
