@@ -1,6 +1,6 @@
-"""`plc fk | ik | stiffness | workspace`: the model layer at the command line.
+"""`plc fk | ik | stiffness | workspace | locate`: the model layer at the command line.
 
-``register(subparsers, load_chain)`` adds the four subcommands to an argparse subparsers
+``register(subparsers, load_chain)`` adds the five subcommands to an argparse subparsers
 object.  ``load_chain(config_path, chain_name_or_None)`` must return a
 :class:`plc_ctrl.model.ChainGeometry`.  Every subcommand stores its handler as
 ``args.func``; ``args.func(args)`` prints the result (JSON with ``--json``, in the shapes of
@@ -38,6 +38,8 @@ def _deg_out(q_rad):
 
 
 MAX_TARGET_MM = 1e6  # beyond this, float rounding swamps the 1e-6 mm tie tolerance
+MAX_ANGLE_DEG = 360.0
+MAX_LISTED = 10_000
 
 
 def _finite(values, what):
@@ -47,6 +49,21 @@ def _finite(values, what):
     return a
 
 
+def _in_range(value, what, lo, hi):
+    """A finite scalar in [lo, hi], or a CliError naming the option."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+        raise CliError(f"{what}: must be a finite number in [{lo:g}, {hi:g}], got {value}")
+    return value
+
+
+def _point_mm(values, what):
+    p = _finite(values, what)
+    if np.linalg.norm(p) > MAX_TARGET_MM:
+        raise CliError(f"{what}: {list(values)} is more than {MAX_TARGET_MM:g} mm from the base; "
+                       f"no PLC chain reaches that far")
+    return p
+
+
 def _angles(values_deg, geometry, what):
     if values_deg is None:
         return None
@@ -54,7 +71,36 @@ def _angles(values_deg, geometry, what):
     if a.shape != (geometry.n,):
         raise CliError(
             f"{what}: expected {geometry.n} angles for chain '{geometry.name}', got {len(a)}")
+    if np.any(np.abs(a) > MAX_ANGLE_DEG):
+        j = int(np.argmax(np.abs(a) > MAX_ANGLE_DEG))
+        raise CliError(f"{what}: joint {j + 1}: {a[j]:g} deg is outside [-{MAX_ANGLE_DEG:g}, {MAX_ANGLE_DEG:g}]")
     return np.radians(a)
+
+
+def _known_deg(values, geometry):
+    """``--known-deg``: n values, ``?`` or ``nan`` for an unknown joint, the rest on a tooth."""
+    if values is None:
+        return np.full(geometry.n, np.nan)
+    if len(values) != geometry.n:
+        raise CliError(f"--known-deg: expected {geometry.n} values for chain '{geometry.name}' "
+                       f"(? for an unknown joint), got {len(values)}")
+    step = 360.0 / geometry.teeth
+    out = np.full(geometry.n, np.nan)
+    for j, v in enumerate(values):
+        if v.strip().lower() in ("?", "nan"):
+            continue
+        try:
+            x = float(v)
+        except ValueError:
+            raise CliError(f"--known-deg: joint {j + 1}: {v!r} is neither a number nor '?'") from None
+        if not math.isfinite(x) or abs(x) > MAX_ANGLE_DEG:
+            raise CliError(f"--known-deg: joint {j + 1}: {v} is not a finite angle in "
+                           f"[-{MAX_ANGLE_DEG:g}, {MAX_ANGLE_DEG:g}] deg")
+        if abs(x - step * round(x / step)) > 1e-6:
+            raise CliError(f"--known-deg: joint {j + 1}: {v} deg is not on a tooth "
+                           f"(a multiple of {step:g} deg, {geometry.teeth} teeth)")
+        out[j] = math.radians(x)
+    return out
 
 
 def _direction(values, what):
@@ -67,9 +113,24 @@ def _direction(values, what):
     return u / n
 
 
+def _json_safe(value):
+    """Payload with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    return value
+
+
 def _emit(args, payload, human):
     if getattr(args, "json", False):
-        print(json.dumps(payload))
+        print(json.dumps(_json_safe(payload), allow_nan=False))
     else:
         print(human)
 
@@ -245,9 +306,46 @@ def _workspace(args, geom):
     return 0
 
 
+def _locate(args, geom):
+    from .model.locate import locate_configurations
+
+    tip = _point_mm(args.tip_mm, "--tip-mm")
+    tol = _in_range(args.tolerance_mm, "--tolerance-mm", 0.0, MAX_TARGET_MM)
+    if not 0 <= args.max_listed <= MAX_LISTED:
+        raise CliError(f"--max-listed: must be in [0, {MAX_LISTED}], got {args.max_listed}")
+    known = _known_deg(args.known_deg, geom)
+    r = locate_configurations(geom, tip, tol, known, max_listed=args.max_listed)
+    payload = {"matches": r.count, "exact_count": r.exact_count}
+    unique = r.count == 1 and r.exact_count
+    if unique:
+        payload["q_deg"] = _deg_out(r.nearest_q_rad)
+    payload.update({
+        "configurations": [{"q_deg": _deg_out(q), "error_mm": float(np.round(e, 9))}
+                           for q, e in zip(r.q_rad, r.error_mm)],
+        "listed": len(r.q_rad), "truncated": r.truncated,
+        "best_error_mm": float(np.round(r.best_error_mm, 9)), "nearest_tip_mm": _round(r.nearest_tip_mm),
+        "nearest_q_deg": _deg_out(r.nearest_q_rad), "method": r.method, "complete": r.complete,
+        "candidates": r.candidates, "unknown_joints": [j + 1 for j in r.unknown_joints],
+        "tolerance_mm": tol, "chain": geom.name,
+    })
+    within = f"within {tol:g} mm of ({tip[0]:g}, {tip[1]:g}, {tip[2]:g})"
+    if unique:
+        q_txt = " ".join(f"{a:g}" for a in payload["q_deg"])
+        human = f"{geom.name}: one configuration {within}: q = [{q_txt}] deg, error {r.best_error_mm:.3f} mm"
+    elif r.count == 0 and r.complete:
+        human = (f"{geom.name}: no configuration {within}; the nearest tip is {r.best_error_mm:.3f} mm away "
+                 f"at ({r.nearest_tip_mm[0]:.3f}, {r.nearest_tip_mm[1]:.3f}, {r.nearest_tip_mm[2]:.3f})")
+    else:
+        at_least = "" if r.exact_count else "at least "
+        human = (f"{geom.name}: {at_least}{r.count} configurations {within} (best error "
+                 f"{r.best_error_mm:.3f} mm, {len(r.q_rad)} listed with --json, {r.method})")
+    _emit(args, payload, human)
+    return 0
+
+
 # --------------------------------------------------------------------------- register
 def register(subparsers, load_chain):
-    """Add ``fk``, ``ik``, ``stiffness``, ``workspace`` to ``subparsers``."""
+    """Add ``fk``, ``ik``, ``stiffness``, ``workspace``, ``locate`` to ``subparsers``."""
     p = subparsers.add_parser("fk", help="forward kinematics: tip pose for joint angles")
     _common(p)
     p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q", help="joint angles (deg)")
@@ -288,6 +386,16 @@ def register(subparsers, load_chain):
                    help="stiffness model for the plot colours")
     p.add_argument("--plot", metavar="FILE.png", help="point cloud coloured by stiffness")
     p.set_defaults(func=_wrap(_workspace, load_chain, "workspace"))
+
+    p = subparsers.add_parser("locate", help="every tooth configuration whose tip fits a measured tip")
+    _common(p)
+    p.add_argument("--tip-mm", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="measured tool tip (mm, base frame)")
+    p.add_argument("--tolerance-mm", type=float, default=1.0, help="match radius (mm); default 1")
+    p.add_argument("--known-deg", nargs="+", metavar="Q",
+                   help="all n joint angles (deg), ? (or nan) for an unknown joint; default all unknown")
+    p.add_argument("--max-listed", type=int, default=20, help="configurations listed in the JSON; default 20")
+    p.set_defaults(func=_wrap(_locate, load_chain, "locate"))
     return subparsers
 
 

@@ -32,6 +32,8 @@ from .kinematics import ChainGeometry, _arc_coefficients, tooth_angles_rad, unit
 
 __all__ = [
     "enumerate_tips",
+    "configuration_digits",
+    "configuration_q_rad",
     "Workspace",
     "build_workspace",
     "reach_resolution_mm",
@@ -74,6 +76,26 @@ def enumerate_tips(length_mm, beta_rad, angle_sets, tool_mm=None) -> np.ndarray:
     out[..., 1] = s * wx + c * wy
     out[..., 2] = wz
     return out.reshape(-1, 3)
+
+
+def configuration_digits(config_index, sizes) -> np.ndarray:
+    """Mixed-radix digits (per-joint index into its angle set) of lexicographic configuration
+    indices (joint 0 most significant): (k, n) int64."""
+    idx = np.asarray(config_index, dtype=np.int64).reshape(-1).copy()
+    out = np.empty((idx.size, len(sizes)), dtype=np.int64)
+    for j in range(len(sizes) - 1, -1, -1):  # loop over joints only
+        out[:, j] = idx % int(sizes[j])
+        idx //= int(sizes[j])
+    return out
+
+
+def configuration_q_rad(config_index, angle_sets) -> np.ndarray:
+    """Joint angles (rad) of lexicographic configuration indices over ``angle_sets``: (k, n)."""
+    d = configuration_digits(config_index, [len(s) for s in angle_sets])
+    q = np.empty(d.shape)
+    for j, s in enumerate(angle_sets):
+        q[:, j] = np.asarray(s, float)[d[:, j]]
+    return q
 
 
 def _group_positions(positions: np.ndarray, quantum_mm: float):
@@ -133,21 +155,11 @@ class Workspace:
 
     def digits(self, config_index) -> np.ndarray:
         """Per-joint index into ``angle_sets`` for configuration indices: (k, n) int64."""
-        idx = np.asarray(config_index, dtype=np.int64).reshape(-1).copy()
-        out = np.empty((idx.size, self.n), dtype=np.int64)
-        for j in range(self.n - 1, -1, -1):
-            s = len(self.angle_sets[j])
-            out[:, j] = idx % s
-            idx //= s
-        return out
+        return configuration_digits(config_index, self.sizes)
 
     def q_rad(self, config_index) -> np.ndarray:
         """Joint angles (rad) of configuration indices: (k, n)."""
-        d = self.digits(config_index)
-        q = np.empty(d.shape)
-        for j in range(self.n):
-            q[:, j] = np.asarray(self.angle_sets[j], float)[d[:, j]]
-        return q
+        return configuration_q_rad(config_index, self.angle_sets)
 
     def all_q_rad(self) -> np.ndarray:
         return self.q_rad(np.arange(self.configurations))
