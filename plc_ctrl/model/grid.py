@@ -6,10 +6,9 @@ and ~15 us of call overhead for a single point.  Two grids avoid most of that:
 * :class:`NearMask` -- a bitset over cubic cells; a cell is set when some point of the set
   lies within ``reach_mm`` of it (Euclidean distance from the point to the cell's box).  A query point in an unset cell has no point within
   ``reach_mm``: meet-in-the-middle rows can be skipped before any tree query, exactly.
-* :class:`CellIndex` -- the points bucketed by cell.  The nearest point to one target is
-  searched in the 3x3x3 block of cells around it; that answer is exact when the nearest
-  point (plus a tie tolerance) is closer than the block's boundary, and the caller falls
-  back to the tree otherwise.
+* :class:`CellIndex` -- the points bucketed by cell.  The closest point of a target's cell
+  bounds the nearest distance, and one cheap ball query of the tree within that bound
+  (plus a tie tolerance) then holds the nearest point and every tie: exact.
 """
 from __future__ import annotations
 
@@ -17,7 +16,7 @@ import math
 
 import numpy as np
 
-__all__ = ["NearMask", "CellIndex"]
+__all__ = ["NearMask", "CellIndex", "row_norm"]
 
 MASK_MAX_BYTES = 32 * 1024 * 1024
 MASK_BUILD_CHUNK = 1 << 17
@@ -48,6 +47,7 @@ class NearMask:
         self.lo, self.inv_h = lo, 1.0 / h
         self.dims = np.ceil(extent / h).astype(np.int64) + 1
         self.bits = np.zeros(int(np.prod(self.dims)) // 8 + 1, dtype=np.uint8)
+        self._bit = np.left_shift(1, np.arange(8)).astype(np.uint8)
         for c0 in range(0, len(pts), MASK_BUILD_CHUNK):
             self._mark(pts[c0 : c0 + MASK_BUILD_CHUNK], r)
 
@@ -73,7 +73,7 @@ class NearMask:
         return (c[:, 0] * self.dims[1] + c[:, 1]) * self.dims[2] + c[:, 2]
 
     def _set(self, flat):
-        np.bitwise_or.at(self.bits, flat >> 3, np.left_shift(1, flat & 7).astype(np.uint8))
+        np.bitwise_or.at(self.bits, flat >> 3, self._bit[flat & 7])
 
     @property
     def fill(self) -> float:
@@ -82,16 +82,30 @@ class NearMask:
 
     def may_be_near(self, x) -> np.ndarray:
         """Boolean (M,): False only where no point lies within ``reach_mm`` of ``x``."""
-        c = _cells(x, self.lo, self.inv_h, self.dims)
-        inside = np.all((c >= 0) & (c < self.dims), axis=1)
-        flat = np.where(inside, self._flat(c), 0)
-        return inside & ((self.bits[flat >> 3] >> (flat & 7).astype(np.uint8)) & 1).astype(bool)
+        return self.near_cells(x)[0]
+
+    def near_cells(self, x):
+        """(``may_be_near(x)``, the flat cell index of every point): sorting the survivors by
+        cell makes the tree queries that follow cache-friendly."""
+        c = (np.asarray(x, float) - self.lo) * self.inv_h
+        inside = np.all((c >= 0.0) & (c < self.dims), axis=1)
+        i = np.where(inside[:, None], c, 0.0).astype(np.int64)
+        flat = (i[:, 0] * self.dims[1] + i[:, 1]) * self.dims[2] + i[:, 2]
+        return inside & (self.bits[flat >> 3] & self._bit[flat & 7] != 0), flat
 
 
 class CellIndex:
-    """Points bucketed in cubic cells (z fastest), for exact single-target nearest queries."""
+    """Points bucketed in cubic cells, for exact single-target nearest queries.
 
-    def __init__(self, points, cell_mm: float | None = None):
+    The tree's ``query`` costs ~20 us of call overhead for one point, its
+    ``query_ball_point`` a third of that.  :meth:`nearest` takes the closest point of the
+    target's own cell as an upper bound ``U`` on the nearest distance, then asks the tree for
+    every point within ``U + tie_mm``: that set holds the nearest point and all its ties.
+    (A vectorised 3x3x3-block search for many targets only beat the tree's batch query with
+    cells so small that the index outgrew the workspace; the batch IK uses the tree.)
+    """
+
+    def __init__(self, points, tree, cell_mm: float | None = None):
         pts = np.asarray(points, float).reshape(-1, 3)
         lo, hi = pts.min(0), pts.max(0)
         extent = np.maximum(hi - lo, 1e-9)
@@ -99,45 +113,49 @@ class CellIndex:
             cell_mm = max(float(np.prod(extent) / len(pts)) ** (1.0 / 3.0), 1e-6)
         h = float(cell_mm)
         self.cell_mm, self.inv_h = h, 1.0 / h
-        self.lo = lo - 2.0 * h  # two empty cells of margin: a 3x3x3 block never leaves the grid
-        self.dims = np.ceil(extent / h).astype(np.int64) + 5
+        self.points, self.tree = pts, tree
+        self.lo = lo
+        self.dims = np.ceil(extent / h).astype(np.int64) + 1
         c = _cells(pts, self.lo, self.inv_h, self.dims)
         flat = (c[:, 0] * self.dims[1] + c[:, 1]) * self.dims[2] + c[:, 2]
-        self.ids = np.argsort(flat, kind="stable")
-        self.points = np.ascontiguousarray(pts[self.ids])
-        self.starts = np.searchsorted(flat[self.ids], np.arange(int(np.prod(self.dims)) + 1))
-        nz = int(self.dims[2])
-        # the 9 z-runs of a 3x3x3 block, as offsets from the flat index of its centre cell
-        cols = np.array([(dx * int(self.dims[1]) + dy) * nz for dx in (-1, 0, 1) for dy in (-1, 0, 1)])
-        self._run_lo, self._run_hi = cols - 1, cols + 2
+        order = np.argsort(flat, kind="stable")
+        self.sorted_points = np.ascontiguousarray(pts[order])
+        self.starts = np.searchsorted(flat[order], np.arange(int(np.prod(self.dims)) + 1))
         self._lo = [float(v) for v in self.lo]
         self._dims = [int(v) for v in self.dims]
 
     def nearest(self, target, tie_mm: float):
-        """(index into the original points, distance, number within distance + tie_mm), or
-        None when the 3x3x3 block cannot prove the answer (the caller asks the tree)."""
-        x, y, z = (float(v) for v in target)
-        h, inv = self.cell_mm, self.inv_h
+        """(point index, distance, points within distance + tie_mm), or None when the target's
+        cell is empty or outside the grid (the caller asks the tree).  ``target``: a (3,)
+        float array."""
+        x, y, z = target.tolist()
+        inv = self.inv_h
         fx, fy, fz = (x - self._lo[0]) * inv, (y - self._lo[1]) * inv, (z - self._lo[2]) * inv
         nx, ny, nz = self._dims
-        if not (1.0 <= fx < nx - 1 and 1.0 <= fy < ny - 1 and 1.0 <= fz < nz - 1):
+        if not (0.0 <= fx < nx and 0.0 <= fy < ny and 0.0 <= fz < nz):
             return None
-        ix, iy, iz = int(fx), int(fy), int(fz)
-        # distance from the target to the outside of the block
-        margin = h * min(fx - ix + 1.0, ix + 2.0 - fx, fy - iy + 1.0, iy + 2.0 - fy, fz - iz + 1.0, iz + 2.0 - fz)
-        centre = (ix * ny + iy) * nz + iz
-        lo = self.starts[self._run_lo + centre]
-        hi = self.starts[self._run_hi + centre]
-        n = hi - lo
-        total = int(n.sum())
-        if total == 0:
+        flat = (int(fx) * ny + int(fy)) * nz + int(fz)
+        a, b = int(self.starts[flat]), int(self.starts[flat + 1])
+        if a == b:
             return None
-        rows = np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)
-        d = self.points[rows] - np.array((x, y, z))
-        d2 = np.einsum("ij,ij->i", d, d)
-        i = int(np.argmin(d2))
-        best = math.sqrt(float(d2[i]))
-        if best + tie_mm >= margin:
-            return None
-        ties = int(np.count_nonzero(d2 <= (best + tie_mm) ** 2))
-        return int(self.ids[rows[i]]), best, ties
+        bound = min(_dist(p, x, y, z) for p in self.sorted_points[a:b].tolist())
+        ids = self.tree.query_ball_point(target, bound + tie_mm, 2.0, 0.0, 1, False)  # positional: cheaper
+        if len(ids) == 1:
+            return ids[0], bound, 1
+        d = [_dist(p, x, y, z) for p in self.points[ids].tolist()]
+        best = min(d)
+        i = d.index(best)
+        return ids[i], best, sum(1 for v in d if v <= best + tie_mm)
+
+
+def row_norm(p, t) -> float:
+    """|p - t| for two 3-vectors, equal to the last bit to ``np.linalg.norm(p - t, axis=1)``."""
+    (x, y, z), (a, b, c) = t, p
+    return _dist((a, b, c), x, y, z)
+
+
+def _dist(p, x, y, z) -> float:
+    """|p - (x, y, z)| in the order numpy's row norm sums, sqrt((dx^2 + dy^2) + dz^2), so the
+    two agree to the last bit."""
+    dx, dy, dz = p[0] - x, p[1] - y, p[2] - z
+    return math.sqrt(dx * dx + dy * dy + dz * dz)

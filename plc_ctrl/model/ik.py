@@ -39,11 +39,15 @@ import math
 
 import numpy as np
 
+from .grid import NearMask, row_norm
 from .kinematics import ChainGeometry, chain_fk, tooth_angles_rad, wrap_angle_rad
 from .workspace import Workspace, build_workspace
 
 __all__ = [
     "IKResult",
+    "IKBatchResult",
+    "ik_kdtree_batch",
+    "solve_ik_batch",
     "reference_cost",
     "moves_cost",
     "select_configuration",
@@ -60,6 +64,11 @@ __all__ = [
 COSTS = ("reference", "moves", "stiffness")
 AUTO_ENUMERATION_LIMIT = 2_000_000  # N^n above this: meet in the middle
 DEFAULT_TOL_MM = 1e-6
+MITM_SEED_ROWS = 64  # rows whose nearest distal tip seeds the upper bound
+MITM_SEED_SAMPLE = 4096  # rows sampled for zero-lower-bound seeds
+MITM_SEED_MORE = 1024  # candidates queried first to tighten it below the near-mask's reach
+MITM_MASK_REACH_MM = 0.25
+MITM_MASK_MIN_ROWS = 10_000  # proximal rows for which a near-mask pays
 TIE_CHUNK = 200_000  # candidates tie-broken at a time (degenerate chains tie by the million)
 MAX_TIED_CONFIGURATIONS = 5_000_000
 
@@ -72,6 +81,30 @@ class IKResult:
     method: str
     solutions: int  # configurations within tol of the best distance
     candidates_q_rad: np.ndarray = field(repr=False, default=None)  # (k, n); None past MAX_CANDIDATES
+
+
+@dataclass(frozen=True)
+class IKBatchResult:
+    """One row per target, in order (the fields of :class:`IKResult` as arrays)."""
+
+    q_rad: np.ndarray  # (K, n)
+    position_mm: np.ndarray  # (K, 3)
+    error_mm: np.ndarray  # (K,)
+    solutions: np.ndarray  # (K,) int64
+    method: str
+
+    def __len__(self) -> int:
+        return len(self.error_mm)
+
+    def result(self, i: int) -> IKResult:
+        return IKResult(q_rad=self.q_rad[i], position_mm=self.position_mm[i], error_mm=float(self.error_mm[i]),
+                        method=self.method, solutions=int(self.solutions[i]))
+
+    @classmethod
+    def of(cls, results, method: str) -> "IKBatchResult":
+        return cls(q_rad=np.array([r.q_rad for r in results]), position_mm=np.array([r.position_mm for r in results]),
+                   error_mm=np.array([r.error_mm for r in results]),
+                   solutions=np.array([r.solutions for r in results], dtype=np.int64), method=method)
 
 
 # --------------------------------------------------------------------------- costs
@@ -99,6 +132,15 @@ def select_configuration(
     q = np.atleast_2d(np.asarray(q_rad, float))
     if len(q) == 1:
         return 0
+    keys = _selection_keys(q, reference_q_rad, cost, teeth, stiffness_fn, direction)
+    # np.lexsort: last key is primary
+    order = np.lexsort(tuple(reversed(keys)))
+    return int(order[0])
+
+
+def _selection_keys(q, reference_q_rad, cost, teeth, stiffness_fn, direction) -> tuple:
+    """Sort keys of candidate rows ``q`` (k, n), primary first; ``reference_q_rad`` is (n,)
+    or one row per candidate."""
     ref = np.zeros(q.shape[1]) if reference_q_rad is None else np.asarray(reference_q_rad, float)
     dist = reference_cost(q, ref)
     if cost == "reference":
@@ -119,10 +161,7 @@ def select_configuration(
     # exact ties go to the lowest configuration (lexicographic in the joint angles, joint 1
     # first), so every method returns the same configuration for the same input
     wrapped = np.round(np.mod(q, 2.0 * math.pi), 9)
-    keys = keys + tuple(wrapped[:, j] for j in range(q.shape[1]))
-    # np.lexsort: last key is primary
-    order = np.lexsort(tuple(reversed(keys)))
-    return int(order[0])
+    return keys + tuple(wrapped[:, j] for j in range(q.shape[1]))
 
 
 # --------------------------------------------------------------------------- k-d tree IK
@@ -130,10 +169,40 @@ def ik_kdtree(
     workspace: Workspace, target_mm, reference_q_rad=None, cost: str = "reference", *,
     tol_mm: float = DEFAULT_TOL_MM, teeth: int | None = None, stiffness_fn=None, direction=None,
 ) -> IKResult:
-    """The paper's Algorithm 2 with wrap-aware (and other) tie-breaks."""
+    """The paper's Algorithm 2 with wrap-aware (and other) tie-breaks.
+
+    Fast path: when the nearest reachable point is the only one within ``tol_mm`` (+ the
+    position quantum) and one configuration reaches it, that is the answer whatever the cost:
+    no tie-break.  The cell index proves it for most targets near the workspace with one
+    cheap ball query; the others ask the tree for their 4 nearest points first.
+    """
+    if cost not in COSTS:
+        raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
     t = np.asarray(target_mm, float).reshape(3)
+    hit = workspace.cell_index.nearest(t, tol_mm + workspace.quantum_mm)
+    if hit is not None and hit[2] == 1:
+        lo, hi = workspace.starts[hit[0]], workspace.starts[hit[0] + 1]
+        if hi - lo == 1:
+            return _single_result(workspace, int(workspace.order[lo]), t)
+    return _ik_kdtree_tree(workspace, t, reference_q_rad, cost, tol_mm=tol_mm, teeth=teeth,
+                           stiffness_fn=stiffness_fn, direction=direction)
+
+
+def _single_result(workspace: Workspace, cfg: int, t) -> IKResult:
+    """The result for a target whose nearest point has one configuration and no rival."""
+    q = workspace.q_rad_of(cfg)
+    p = workspace.positions_mm[cfg]
+    return IKResult(q_rad=q, position_mm=p, error_mm=row_norm(p.tolist(), t.tolist()), method="kdtree",
+                    solutions=1, candidates_q_rad=q[None])
+
+
+def _ik_kdtree_tree(workspace: Workspace, t, reference_q_rad, cost, *, tol_mm, teeth, stiffness_fn,
+                    direction) -> IKResult:
+    """Algorithm 2 through the k-d tree: every configuration within ``tol_mm`` of the best."""
     d, u = workspace.tree.query(t, k=4)
     within = d <= d[0] + tol_mm + workspace.quantum_mm
+    if within.sum() == 1 and workspace.starts[u[0] + 1] - workspace.starts[u[0]] == 1:
+        return _single_result(workspace, int(workspace.order[workspace.starts[u[0]]]), t)  # no rival
     if within.all():  # more than 4 unique points tie: ask for all of them
         ids = np.asarray(workspace.tree.query_ball_point(t, d[0] + tol_mm + workspace.quantum_mm))
     else:
@@ -150,6 +219,82 @@ def ik_kdtree(
     p = workspace.positions_mm[cfg[i]]
     return IKResult(q_rad=q_c[i], position_mm=p, error_mm=float(err[i]),
                     method="kdtree", solutions=int(len(cfg)), candidates_q_rad=q_c)
+
+
+def ik_kdtree_batch(
+    workspace: Workspace, targets_mm, reference_q_rad=None, cost: str = "reference", *,
+    tol_mm: float = DEFAULT_TOL_MM, teeth: int | None = None, stiffness_fn=None, direction=None,
+) -> IKBatchResult:
+    """:func:`ik_kdtree` for K targets at once, row for row the same answers.
+
+    One vectorised tree query (k=2) finds the targets whose nearest point is the only one
+    within ``tol_mm`` (+ quantum) and has one configuration: that configuration is their
+    answer.  The others take a second query (k=4, as the one-target path), and their
+    tie-breaks run as one lexsort over all of them.  ``reference_q_rad``: (n,) or one row per
+    target.
+    """
+    if cost not in COSTS:
+        raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
+    T = np.asarray(targets_mm, float).reshape(-1, 3)
+    K, n = len(T), workspace.n
+    refs = None if reference_q_rad is None else np.broadcast_to(np.asarray(reference_q_rad, float), (K, n))
+    N = teeth if teeth is not None else max(len(s) for s in workspace.angle_sets)
+    out = IKBatchResult(q_rad=np.empty((K, n)), position_mm=np.empty((K, 3)), error_mm=np.empty(K),
+                        solutions=np.ones(K, dtype=np.int64), method="kdtree")
+    tie = tol_mm + workspace.quantum_mm
+    per_point = np.diff(workspace.starts)
+    d, u = workspace.tree.query(T, k=2)
+    fast = (d[:, 1] > d[:, 0] + tie) & (per_point[u[:, 0]] == 1)
+    _fill_single(out, workspace, T, np.flatnonzero(fast), workspace.order[workspace.starts[u[fast, 0]]])
+    rest = np.flatnonzero(~fast)
+    if not len(rest):
+        return out
+    d, u = workspace.tree.query(T[rest], k=4)  # as the one-target path
+    within = d <= (d[:, 0] + tie)[:, None]
+    crowded = within.all(1)  # more than 4 may tie: the one-target path asks for all of them
+    for i in rest[crowded]:
+        r = _ik_kdtree_tree(workspace, T[i], None if refs is None else refs[i], cost, tol_mm=tol_mm,
+                            teeth=teeth, stiffness_fn=stiffness_fn, direction=direction)
+        out.q_rad[i], out.position_mm[i], out.error_mm[i], out.solutions[i] = r.q_rad, r.position_mm, r.error_mm, r.solutions
+    tied = ~crowded
+    if tied.any():
+        _select_tied(out, workspace, T, rest[tied], u[tied][within[tied]], within[tied].sum(1), refs,
+                     cost, tol_mm, N, stiffness_fn, direction)
+    return out
+
+
+def _fill_single(out, workspace, T, rows, cfg):
+    """Rows whose nearest point is alone and has one configuration."""
+    out.q_rad[rows] = workspace.q_rad(cfg)
+    out.position_mm[rows] = workspace.positions_mm[cfg]
+    out.error_mm[rows] = np.linalg.norm(out.position_mm[rows] - T[rows], axis=1)
+
+
+def _select_tied(out, workspace, T, rows, ids, ids_per_row, refs, cost, tol_mm, teeth, stiffness_fn, direction):
+    """The one-target tie-break, vectorised over targets: every configuration at every
+    tying point, the exact-distance filter, then one lexsort with the target as the primary
+    key (so each target's winner is what :func:`select_configuration` picks for it)."""
+    owner = np.repeat(rows, ids_per_row)
+    cfg = workspace.configs_of_unique(ids)
+    owner = np.repeat(owner, np.diff(workspace.starts)[ids])
+    err = np.linalg.norm(workspace.positions_mm[cfg] - T[owner], axis=1)
+    first = np.r_[0, np.flatnonzero(owner[1:] != owner[:-1]) + 1]
+    best = np.minimum.reduceat(err, first)
+    keep = err <= np.repeat(best, np.diff(np.r_[first, len(err)])) + tol_mm
+    cfg, err, owner = cfg[keep], err[keep], owner[keep]
+    q = workspace.q_rad(cfg)
+    first = np.r_[0, np.flatnonzero(owner[1:] != owner[:-1]) + 1]
+    sizes = np.diff(np.r_[first, len(owner)])
+    if np.all(sizes == 1):
+        win = first
+    else:
+        ref = None if refs is None else refs[owner]
+        keys = (owner,) + _selection_keys(q, ref, cost, teeth, stiffness_fn, direction)
+        order = np.lexsort(tuple(reversed(keys)))
+        win = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+    target = owner[win]
+    out.q_rad[target], out.position_mm[target] = q[win], workspace.positions_mm[cfg[win]]
+    out.error_mm[target], out.solutions[target] = err[win], sizes
 
 
 # --------------------------------------------------------------------------- MITM IK
@@ -182,9 +327,25 @@ class MitmSolver:
         # proximal frames of every proximal configuration
         grids = np.meshgrid(*sets[:split], indexing="ij")
         self.prox_q = np.stack([g.reshape(-1) for g in grids], axis=-1)  # lexicographic
-        self.prox_R, self.prox_p = chain_fk(self.prox_q, L[:split], b[:split])
+        R, self.prox_p = chain_fk(self.prox_q, L[:split], b[:split])
+        # R^T stored row-major so that R^T t for every row is one BLAS product; with
+        # Q = R^T p the local target is R^T t - Q, and |t - p|^2 = |t|^2 - 2 p.t + |p|^2
+        self._RT = np.ascontiguousarray(np.swapaxes(R, 1, 2))
+        self._Q = np.einsum("mji,mj->mi", R, self.prox_p)
+        self._pp = np.einsum("ij,ij->i", self.prox_p, self.prox_p)
+        self._pp_max = float(self._pp.max())
+        self._Pm2 = -2.0 * self.prox_p
         rad = np.linalg.norm(self.distal.unique_positions_mm, axis=1)
         self._r_min, self._r_max = float(rad.min()), float(rad.max())
+        # cells with a distal tip within MITM_MASK_REACH_MM: rows elsewhere cannot win once
+        # the upper bound is that tight (only worth building for many proximal rows)
+        self.mask = (NearMask(self.distal.unique_positions_mm, MITM_MASK_REACH_MM)
+                     if len(self.prox_q) >= MITM_MASK_MIN_ROWS else None)
+
+    @property
+    def prox_R(self) -> np.ndarray:
+        """Proximal frames R_p of every proximal configuration: (M, 3, 3) (a view)."""
+        return np.swapaxes(self._RT, 1, 2)
 
     @property
     def configurations(self) -> int:
@@ -193,24 +354,38 @@ class MitmSolver:
     def solve(self, target_mm, reference_q_rad=None, cost: str = "reference", *,
               tol_mm: float = DEFAULT_TOL_MM, teeth: int = 10, stiffness_fn=None,
               direction=None) -> IKResult:
+        if cost not in COSTS:
+            raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
         t = np.asarray(target_mm, float).reshape(3)
-        local = np.einsum("mji,mj->mi", self.prox_R, t - self.prox_p)  # R_p^T (t - p_p)
         # Branch and bound: distal tips lie in a shell r_min <= |p_d| <= r_max, so
         # | |local| - |p_d| | is a lower bound per proximal configuration.  Seed an upper
-        # bound from the most promising few, then query only those that can still win,
-        # with distance_upper_bound so the tree stops early.  Exact: nothing that could
-        # be within tol of the optimum is skipped.
-        norm = np.linalg.norm(local, axis=1)
-        lb = np.maximum(0.0, np.maximum(norm - self._r_max, self._r_min - norm))
+        # bound from rows whose bound is zero, then query only the rows that can still win,
+        # with distance_upper_bound so the tree stops early; once the bound is below the
+        # near-mask's reach, rows whose cell has no distal tip that close are skipped too.
+        # Exact: nothing that could be within tol of the optimum is skipped.
         slack = tol_mm + self.distal.quantum_mm
-        seed = np.argpartition(lb, min(63, len(lb) - 1))[:64]
-        ub = float(self.distal.tree.query(local[seed])[0].min())
-        cand = np.flatnonzero(lb <= ub + slack)
-        d_c, _ = self.distal.tree.query(local[cand], distance_upper_bound=ub + slack + 1e-9)
+        shell = _Shell(self, t)
+        ub = self._seed_bound(t, shell)
+        cand = np.flatnonzero(shell.within(ub + slack))
+        local = self._local(cand, t)
+        if self.mask is not None and ub + slack > self.mask.reach_mm and len(cand) > MITM_SEED_MORE:
+            some = np.linspace(0, len(cand) - 1, MITM_SEED_MORE).astype(np.int64)  # spread out
+            d_s, _ = self.distal.tree.query(local[some], distance_upper_bound=ub)
+            if np.isfinite(d_s).any():
+                ub = float(d_s.min())
+                keep = np.flatnonzero(shell.within(ub + slack, cand))
+                cand, local = cand[keep], local[keep]
+        if self.mask is not None and ub + slack <= self.mask.reach_mm:
+            near, cell = self.mask.near_cells(local)
+            by_cell = np.flatnonzero(near)[np.argsort(cell[near], kind="stable")]
+            cand, local = cand[by_cell], local[by_cell]
+        d_c, _ = self.distal.tree.query(local, distance_upper_bound=ub + slack + 1e-9)
         best = float(d_c.min())
         r = best + slack
-        sel = cand[d_c <= r]
-        hits = self.distal.tree.query_ball_point(local[sel], r)
+        keep = np.flatnonzero(d_c <= r)
+        keep = keep[np.argsort(cand[keep])]  # back to row order
+        sel, local = cand[keep], local[keep]
+        hits = self.distal.tree.query_ball_point(local, r)
         # every (proximal row, distal unique point) pair, then every configuration at each point
         sizes = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
         uniq = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]) if len(hits) else np.empty(0, np.int64)
@@ -251,9 +426,55 @@ class MitmSolver:
         return IKResult(q_rad=wq[i], position_mm=winners_tip[i], error_mm=float(winners_err[i]), method="mitm",
                         solutions=kept, candidates_q_rad=np.concatenate(all_q) if kept <= TIE_CHUNK else None)
 
+    def _local(self, rows, t):
+        """R_p^T (t - p_p) for the given proximal rows: (k, 3)."""
+        if 3 * len(rows) > len(self._Q):  # most rows: one BLAS product over all of them
+            return ((self._RT.reshape(-1, 3) @ t).reshape(-1, 3) - self._Q)[rows]
+        return (self._RT[rows].reshape(-1, 3) @ t).reshape(-1, 3) - self._Q[rows]
+
+    def _seed_bound(self, t, shell) -> float:
+        """An upper bound on the best distance: the nearest distal tip of a few rows with a
+        zero lower bound, spread over the rows (the most promising rows when none has)."""
+        sample = np.arange(0, len(self._Q), max(1, len(self._Q) // MITM_SEED_SAMPLE))
+        inside = sample[shell.within(0.0, sample)]
+        if len(inside):
+            rows = inside[np.linspace(0, len(inside) - 1, min(MITM_SEED_ROWS, len(inside))).astype(np.int64)]
+        else:
+            rows = shell.most_promising(MITM_SEED_ROWS)
+        return float(self.distal.tree.query(self._local(rows, t))[0].min())
+
     def _tips(self, prox_rows, dist_cfgs):
         pd = self.distal.positions_mm[dist_cfgs]
-        return np.einsum("mij,mj->mi", self.prox_R[prox_rows], pd) + self.prox_p[prox_rows]
+        R = np.ascontiguousarray(np.swapaxes(self._RT[prox_rows], 1, 2))  # same layout, same bits as before
+        return np.einsum("mij,mj->mi", R, pd) + self.prox_p[prox_rows]
+
+
+class _Shell:
+    """Which proximal rows put the target within r of the distal shell r_min <= |p_d| <= r_max.
+
+    ``|R_p^T (t - p_p)|^2 = |t|^2 - 2 p_p.t + |p_p|^2``: one BLAS product for every row, and
+    the test is on squared norms, widened by the expansion's rounding.
+    """
+
+    def __init__(self, solver: MitmSolver, t):
+        tt = float(t @ t)
+        self.v = solver._Pm2 @ t  # |local|^2 - |t|^2
+        self.v += solver._pp
+        self.tt, self.r_min, self.r_max = tt, solver._r_min, solver._r_max
+        self.margin2 = 1e-12 * (tt + solver._pp_max) + 1e-12
+
+    def within(self, r, rows=None):
+        v = self.v if rows is None else self.v[rows]
+        ok = v <= (self.r_max + r) ** 2 + self.margin2 - self.tt
+        if self.r_min - r > 0:
+            ok &= v >= (self.r_min - r) ** 2 - self.margin2 - self.tt
+        return ok
+
+    def most_promising(self, k):
+        """The k rows with the smallest lower bound."""
+        norm = np.sqrt(np.maximum(self.v + self.tt, 0.0))
+        lb = np.maximum(norm - self.r_max, self.r_min - norm)
+        return np.argpartition(lb, min(k, len(lb)) - 1)[:k]
 
 
 def ik_mitm(geometry: ChainGeometry, target_mm, reference_q_rad=None, cost="reference", *,
@@ -298,10 +519,40 @@ def solve_ik(
     matching angle sets.  ``auto`` enumerates up to :data:`AUTO_ENUMERATION_LIMIT`
     configurations and uses meet-in-the-middle beyond.
     """
+    method, sets, kw = _ik_setup(geometry, reference_q_rad, method, cost, direction, tol_mm, stiffness_model)
+    if method == "kdtree":
+        ws = _matching_workspace(geometry, sets, workspace)
+        return ik_kdtree(ws, target_mm, reference_q_rad, cost, teeth=geometry.teeth, **kw)
+    return ik_mitm(geometry, target_mm, reference_q_rad, cost, angle_sets=sets, **kw)
+
+
+def solve_ik_batch(
+    geometry: ChainGeometry, targets_mm, reference_q_rad=None, *, method: str = "auto",
+    cost: str = "reference", direction=None, tol_mm: float = DEFAULT_TOL_MM,
+    workspace: Workspace | None = None, stiffness_model: str = "paper",
+) -> IKBatchResult:
+    """:func:`solve_ik` for K targets (K, 3), one row per target in order; the same answers
+    as K calls.  k-d tree: :func:`ik_kdtree_batch`; meet in the middle: one solver built
+    once, then one exact query per target."""
+    method, sets, kw = _ik_setup(geometry, reference_q_rad, method, cost, direction, tol_mm, stiffness_model)
+    T = np.asarray(targets_mm, float).reshape(-1, 3)
+    if method == "kdtree":
+        ws = _matching_workspace(geometry, sets, workspace)
+        return ik_kdtree_batch(ws, T, reference_q_rad, cost, teeth=geometry.teeth, **kw)
+    solver = MitmSolver(geometry.length_mm, geometry.beta_rad, sets, geometry.tool_mm)
+    return IKBatchResult.of([solver.solve(t, reference_q_rad, cost, teeth=geometry.teeth, **kw) for t in T], "mitm")
+
+
+def _ik_setup(geometry, reference_q_rad, method, cost, direction, tol_mm, stiffness_model):
+    """(method resolved, angle sets, solver keywords) shared by solve_ik and solve_ik_batch."""
     sets = joint_angle_sets(geometry, reference_q_rad)
     size = int(np.prod([len(s) for s in sets], dtype=object))
     if method == "auto":
         method = "kdtree" if size <= AUTO_ENUMERATION_LIMIT or len(sets) < 2 else "mitm"
+    if method not in ("kdtree", "mitm"):
+        raise ValueError(f"unknown IK method {method!r}; expected auto, kdtree or mitm")
+    if method == "mitm" and len(sets) < 2:
+        raise ValueError("method 'mitm' needs at least two joints")
     stiffness_fn = None
     if cost == "stiffness":
         from .stiffness import firmed_compliance_q
@@ -309,15 +560,13 @@ def solve_ik(
         stiffness_fn = lambda q: firmed_compliance_q(geometry, q, model=stiffness_model)  # noqa: E731
         if direction is None:
             raise ValueError("cost 'stiffness' needs a direction")
-    kw = dict(tol_mm=tol_mm, stiffness_fn=stiffness_fn, direction=direction)
-    if method == "kdtree":
-        if workspace is None or workspace.sizes != tuple(len(s) for s in sets) or not all(
-            np.array_equal(a, b) for a, b in zip(workspace.angle_sets, sets)
-        ):
-            workspace = build_workspace(geometry, angle_sets=sets)
-        return ik_kdtree(workspace, target_mm, reference_q_rad, cost, teeth=geometry.teeth, **kw)
-    if method == "mitm":
-        if len(sets) < 2:
-            raise ValueError("method 'mitm' needs at least two joints")
-        return ik_mitm(geometry, target_mm, reference_q_rad, cost, angle_sets=sets, **kw)
-    raise ValueError(f"unknown IK method {method!r}; expected auto, kdtree or mitm")
+    return method, sets, dict(tol_mm=tol_mm, stiffness_fn=stiffness_fn, direction=direction)
+
+
+def _matching_workspace(geometry, sets, workspace):
+    """``workspace`` if it was enumerated over ``sets``, else a freshly built one."""
+    if workspace is None or workspace.sizes != tuple(len(s) for s in sets) or not all(
+        np.array_equal(a, b) for a, b in zip(workspace.angle_sets, sets)
+    ):
+        return build_workspace(geometry, angle_sets=sets)
+    return workspace

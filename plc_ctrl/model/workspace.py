@@ -21,6 +21,7 @@ The only I/O in the model layer lives here: :func:`save_workspace` / :func:`load
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 import os
 import tempfile
 import zipfile
@@ -28,6 +29,7 @@ import zipfile
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .grid import CellIndex
 from .kinematics import ChainGeometry, _arc_coefficients, tooth_angles_rad, unit_transform
 
 __all__ = [
@@ -136,6 +138,7 @@ class Workspace:
     inverse: np.ndarray
     tree: cKDTree
     key: str = ""
+    known_resolution_mm: float | None = None  # from a cache file; else computed on demand
 
     @property
     def n(self) -> int:
@@ -160,6 +163,25 @@ class Workspace:
     def q_rad(self, config_index) -> np.ndarray:
         """Joint angles (rad) of configuration indices: (k, n)."""
         return configuration_q_rad(config_index, self.angle_sets)
+
+    def q_rad_of(self, config_index: int) -> np.ndarray:
+        """Joint angles (rad) of one configuration, decoded in plain Python (the single-target
+        IK fast path); the same values as ``q_rad([config_index])[0]``."""
+        idx, q = int(config_index), []
+        for angles in self._angle_lists_distal_first:
+            idx, d = divmod(idx, len(angles))
+            q.append(angles[d])
+        return np.array(q[::-1])
+
+    @cached_property
+    def _angle_lists_distal_first(self) -> tuple:
+        return tuple(np.asarray(s, float).tolist() for s in reversed(self.angle_sets))
+
+    @cached_property
+    def cell_index(self) -> CellIndex:
+        """The unique tips bucketed in cells, for single-target nearest queries (built on
+        first use)."""
+        return CellIndex(self.unique_positions_mm, self.tree)
 
     def all_q_rad(self) -> np.ndarray:
         return self.q_rad(np.arange(self.configurations))
@@ -188,6 +210,12 @@ class Workspace:
 
     def resolution_mm(self) -> float:
         """The paper's accuracy metric max_i min_j d(p_i, p_j) over the reachable set."""
+        return self._resolution_mm
+
+    @cached_property
+    def _resolution_mm(self) -> float:
+        if self.known_resolution_mm is not None:
+            return float(self.known_resolution_mm)
         return reach_resolution_mm(self.unique_positions_mm, self.tree)
 
     def omnivariance_mm2(self) -> float:
@@ -254,7 +282,7 @@ def build_workspace(
         )
     pos = enumerate_tips(L, b, sets, tool)
     order, starts, inverse, unique = _group_positions(pos, quantum_mm)
-    tree = cKDTree(unique)
+    tree = cKDTree(unique, balanced_tree=False)  # builds ~2x faster, queries as fast (tools/bench_models.py)
     return Workspace(
         length_mm=L, beta_rad=b, tool_mm=tool, angle_sets=sets, quantum_mm=float(quantum_mm),
         positions_mm=pos, unique_positions_mm=unique, order=order, starts=starts,
@@ -304,7 +332,7 @@ def local_omnivariance_mm2(points_mm, k: int = 16, tree: cKDTree | None = None) 
 
 # --------------------------------------------------------------------------- cache
 def save_workspace(workspace: Workspace, path) -> None:
-    """Write the workspace to ``path`` (npz, no pickle), atomically."""
+    """Write the workspace and its resolution to ``path`` (npz, no pickle), atomically."""
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
@@ -314,6 +342,7 @@ def save_workspace(workspace: Workspace, path) -> None:
         quantum_mm=np.array(workspace.quantum_mm), n_sets=np.array(len(workspace.angle_sets)),
         positions_mm=workspace.positions_mm, unique_positions_mm=workspace.unique_positions_mm,
         order=workspace.order, starts=workspace.starts, inverse=workspace.inverse,
+        resolution_mm=np.array(workspace.resolution_mm()),
     )
     for j, s in enumerate(workspace.angle_sets):
         arrays[f"angles_{j}"] = np.asarray(s, float)
@@ -344,7 +373,8 @@ def load_workspace(path, expected_key: str | None = None) -> Workspace | None:
                 angle_sets=sets, quantum_mm=float(z["quantum_mm"]),
                 positions_mm=z["positions_mm"], unique_positions_mm=unique,
                 order=z["order"], starts=z["starts"], inverse=z["inverse"],
-                tree=cKDTree(unique), key=key,
+                tree=cKDTree(unique, balanced_tree=False), key=key,
+                known_resolution_mm=float(z["resolution_mm"]) if "resolution_mm" in z.files else None,
             )
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None  # unreadable, truncated or stale: the caller rebuilds it

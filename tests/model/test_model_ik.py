@@ -161,3 +161,127 @@ def test_mitm_exact_on_irregular_chain():
             assert r.error_mm == pytest.approx(d_bf, abs=1e-9)
             best = idx[select_configuration(all_q[idx], np.zeros(7), "reference", teeth=6)]
             np.testing.assert_allclose(r.q_rad, all_q[best], atol=1e-12)
+
+
+# --------------------------------------------------------------------------- fast paths
+def _same(a, b):
+    assert np.array_equal(a.q_rad, b.q_rad), (a.q_rad, b.q_rad)
+    assert np.array_equal(a.position_mm, b.position_mm)
+    assert a.error_mm == b.error_mm and a.solutions == b.solutions and a.method == b.method
+
+
+def _mixed_targets(ws, rng, k):
+    """Near points (some almost on them), uniform in the box, and on the z axis (many ties)."""
+    P = ws.unique_positions_mm
+    on = P[rng.choice(len(P), k)] + rng.normal(0, 0.01, (k, 3))
+    near = P[rng.choice(len(P), k)] + rng.normal(0, 2.0, (k, 3))
+    box = rng.uniform(P.min(0) - 20, P.max(0) + 20, (k, 3))
+    axis = np.c_[np.zeros((k, 2)), rng.uniform(0, P[:, 2].max(), k)]
+    return np.vstack([on, near, box, axis, P[:5]])
+
+
+@pytest.mark.parametrize("which", ["ws5", "ws6"])
+def test_single_target_fast_path_equals_the_tree_path(which, request):
+    from plc_ctrl.model.ik import _ik_kdtree_tree
+
+    ws = request.getfixturevalue(which)
+    rng = np.random.default_rng(7)
+    targets = _mixed_targets(ws, rng, 150)
+    fast = 0
+    for t in targets:
+        ref = rng.integers(0, 10, ws.n) * math.radians(36)
+        hit = ws.cell_index.nearest(t, 1e-6 + ws.quantum_mm)
+        fast += hit is not None and hit[2] == 1
+        _same(ik_kdtree(ws, t, ref), _ik_kdtree_tree(ws, t, ref, "reference", tol_mm=1e-6, teeth=None,
+                                                     stiffness_fn=None, direction=None))
+    assert fast > len(targets) // 3  # the fast path was exercised
+
+
+def test_fast_path_on_a_degenerate_chain_with_duplicates():
+    g = ChainGeometry(name="dup", length_mm=[30.0, 30.0, 20.0], beta_rad=[0.0, math.radians(30), 0.4])
+    ws = build_workspace(g)
+    from plc_ctrl.model.ik import _ik_kdtree_tree
+
+    for t in _mixed_targets(ws, np.random.default_rng(2), 40):
+        _same(ik_kdtree(ws, t, np.zeros(3)),
+              _ik_kdtree_tree(ws, t, np.zeros(3), "reference", tol_mm=1e-6, teeth=None, stiffness_fn=None,
+                              direction=None))
+
+
+@pytest.mark.parametrize("cost", ["reference", "moves", "stiffness"])
+def test_batch_equals_one_by_one(arm5, ws5, cost):
+    from plc_ctrl.model.ik import ik_kdtree_batch
+
+    rng = np.random.default_rng(11)
+    targets = _mixed_targets(ws5, rng, 60)
+    refs = rng.integers(0, 10, (len(targets), 5)) * math.radians(36)
+    kw = {}
+    if cost == "stiffness":
+        kw = dict(stiffness_fn=lambda q: firmed_compliance_q(arm5, q), direction=[1.0, 0.0, 0.5])
+    batch = ik_kdtree_batch(ws5, targets, refs, cost, **kw)
+    assert len(batch) == len(targets)
+    for i, t in enumerate(targets):
+        _same(batch.result(i), ik_kdtree(ws5, t, refs[i], cost, **kw))
+    common = ik_kdtree_batch(ws5, targets, refs[0], cost, **kw)  # one reference for all
+    for i, t in enumerate(targets):
+        _same(common.result(i), ik_kdtree(ws5, t, refs[0], cost, **kw))
+
+
+def test_solve_ik_batch_equals_solve_ik_for_both_methods(arm5, ws5):
+    from plc_ctrl.model.ik import solve_ik_batch
+
+    rng = np.random.default_rng(4)
+    targets = _mixed_targets(ws5, rng, 4)
+    ref = np.radians([0, 36, 0, 36, 0.0])
+    for method in ("kdtree", "mitm"):
+        batch = solve_ik_batch(arm5, targets, ref, method=method, workspace=ws5)
+        assert batch.method == method
+        for i, t in enumerate(targets):
+            _same(batch.result(i), solve_ik(arm5, t, ref, method=method, workspace=ws5))
+
+
+@pytest.mark.parametrize("which", ["ws5", "ws6"])
+def test_mitm_near_mask_path_agrees_with_brute_force(which, request, monkeypatch):
+    """Force the near-mask onto small chains (it is only built for >= 10^4 proximal rows)."""
+    from plc_ctrl.model import grid, ik as ik_module
+
+    monkeypatch.setattr(ik_module, "MITM_MASK_MIN_ROWS", 1)
+    monkeypatch.setattr(ik_module, "MITM_SEED_MORE", 8)
+    used = []
+    real = grid.NearMask.near_cells
+    monkeypatch.setattr(grid.NearMask, "near_cells", lambda self, x: used.append(1) or real(self, x))
+    ws = request.getfixturevalue(which)
+    geom = ChainGeometry.paper_arm(ws.n, tool_mm=ws.tool_mm)
+    all_q = ws.all_q_rad()
+    rng = np.random.default_rng(21)
+    for split in (None, 2):
+        solver = MitmSolver(geom.length_mm, geom.beta_rad, joint_angle_sets(geom), geom.tool_mm, split=split)
+        assert solver.mask is not None
+        for t in _mixed_targets(ws, rng, 6):
+            ref = rng.integers(0, 10, ws.n) * math.radians(36)
+            d_bf, idx = brute_force_nearest(ws.positions_mm, t)
+            r = solver.solve(t, ref)
+            assert r.error_mm == pytest.approx(d_bf, abs=1e-9) and r.solutions == len(idx)
+            np.testing.assert_allclose(r.q_rad, all_q[idx[select_configuration(all_q[idx], ref)]], atol=1e-12)
+    assert used  # the masked path ran
+
+
+def test_unknown_cost_is_refused_on_the_fast_path(ws5):
+    t = ws5.unique_positions_mm[10]
+    with pytest.raises(ValueError, match="unknown cost"):
+        ik_kdtree(ws5, t, np.zeros(5), "cheapest")
+
+
+@pytest.mark.parametrize("geom", [
+    ChainGeometry(name="one", length_mm=[30.0], beta_rad=[0.5], teeth=2),  # 2 points: k=4 finds fewer
+    ChainGeometry(name="still", length_mm=[30.0, 20.0], beta_rad=[0.5, 0.3], teeth=1),  # 1 point
+    ChainGeometry(name="dup", length_mm=[30.0, 30.0], beta_rad=[0.0, math.radians(30)]),  # 10 per point
+])
+def test_batch_on_tiny_and_degenerate_workspaces(geom):
+    from plc_ctrl.model.ik import ik_kdtree_batch
+
+    ws = build_workspace(geom)
+    targets = np.random.default_rng(1).normal(0, 40, (25, 3)) + geom.fk(np.zeros(geom.n))[1]
+    batch = ik_kdtree_batch(ws, targets, np.zeros(geom.n))
+    for i, t in enumerate(targets):
+        _same(batch.result(i), ik_kdtree(ws, t, np.zeros(geom.n)))
