@@ -137,6 +137,7 @@ class ChainConfig:
             fulcrum_height_mm=u0.fulcrum_height_mm,
             joint_groups=tuple(tuple(j - 1 for j in g.joints) for g in self.groups),
             lock_tension_n=np.array([self.group_of_joint(j).locked_tension_n for j in range(1, self.n_joints + 1)]),
+            max_tension_n=np.array([self.group_of_joint(j).max_tension_n for j in range(1, self.n_joints + 1)]),
         )
 
 

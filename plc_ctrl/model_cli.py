@@ -40,6 +40,7 @@ def _deg_out(q_rad):
 MAX_TARGET_MM = 1e6  # beyond this, float rounding swamps the 1e-6 mm tie tolerance
 MAX_ANGLE_DEG = 360.0
 MAX_LISTED = 10_000
+MAX_ENUMERATED = 50_000_000  # build_workspace's limit
 
 
 def _finite(values, what):
@@ -107,10 +108,39 @@ def _direction(values, what):
     if values is None:
         return None
     u = _finite(values, what)
+    if np.any(np.abs(u) > MAX_TARGET_MM):
+        raise CliError(f"{what}: components must be within +-{MAX_TARGET_MM:g}, got {list(values)}")
     n = float(np.linalg.norm(u))
     if n == 0.0:
         raise CliError(f"{what}: direction must be non-zero")
     return u / n
+
+
+def _targets_file(path):
+    """``--targets FILE``: one target ``x y z`` (mm) a line; blank lines and # comments skipped.
+    Returns (K, 3) and the line number of every target."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.read().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise CliError(f"--targets {path}: {getattr(e, 'strerror', None) or e}") from None
+    rows, numbers = [], []
+    for i, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = text.replace(",", " ").split()
+        try:
+            xyz = [float(v) for v in parts]
+        except ValueError:
+            xyz = []
+        if len(xyz) != 3:
+            raise CliError(f"{path}:{i}: expected 3 numbers x y z (mm), got {text!r}")
+        rows.append(_point_mm(xyz, f"{path}:{i}"))
+        numbers.append(i)
+    if not rows:
+        raise CliError(f"{path}: no targets (one 'x y z' a line)")
+    return np.array(rows), numbers
 
 
 def _json_safe(value):
@@ -207,14 +237,18 @@ def _workspace_sets(geom, held_q_rad):
     return joint_angle_sets(geom, np.zeros(geom.n) if held_q_rad is None else held_q_rad)
 
 
-def _ik(args, geom):
-    from .model.ik import solve_ik
-    from .model.workspace import load_or_build_workspace
+DEFAULT_REACH_TOLERANCE_MM = 5.0  # "reachable" when the workspace resolution is not at hand
+RESOLUTION_AT_HAND_POINTS = 20_000  # below this many unique tips, computing it costs < 0.1 s
 
-    target = _finite(args.target_mm, "--target-mm")
-    if np.linalg.norm(target) > MAX_TARGET_MM:
-        raise CliError(f"--target-mm: {list(args.target_mm)} is more than {MAX_TARGET_MM:g} mm from the base; "
-                       f"no PLC chain reaches that far")
+
+def _ik(args, geom):
+    from .model.ik import AUTO_ENUMERATION_LIMIT, solve_ik_batch
+    from .model.workspace import build_workspace, load_or_build_workspace
+
+    if args.targets is not None:
+        targets, lines = _targets_file(args.targets)
+    else:
+        targets, lines = _point_mm(args.target_mm, "--target-mm")[None], None
     ref = _angles(args.reference_deg, geom, "--reference-deg")
     if ref is None and not geom.individually_controllable.all():
         raise CliError(
@@ -224,21 +258,64 @@ def _ik(args, geom):
     if args.cost == "stiffness" and direction is None:
         raise CliError("--cost stiffness needs --direction X Y Z")
     ws = None
-    if args.cache and args.method in ("auto", "kdtree"):
-        from .model.ik import AUTO_ENUMERATION_LIMIT
-
-        sets = _workspace_sets(geom, ref)
-        if math.prod(len(s) for s in sets) <= AUTO_ENUMERATION_LIMIT or args.method == "kdtree":
+    sets = _workspace_sets(geom, ref)
+    enumerable = math.prod(len(s) for s in sets) <= AUTO_ENUMERATION_LIMIT
+    if args.method == "kdtree" or (args.method == "auto" and enumerable):
+        if args.cache:
             ws, _ = load_or_build_workspace(geom, args.cache, angle_sets=sets)
-    r = solve_ik(geom, target, ref, method=args.method, cost=args.cost, direction=direction,
-                 workspace=ws, stiffness_model=args.model)
-    payload = {"q_deg": _deg_out(r.q_rad), "position_mm": _round(r.position_mm),
-               "error_mm": float(np.round(r.error_mm, 9)), "method": r.method,
-               "solutions": int(r.solutions), "cost": args.cost, "chain": geom.name}
-    q_txt = " ".join(f"{a:g}" for a in payload["q_deg"])
-    _emit(args, payload, f"{geom.name}: q = [{q_txt}] deg, error {r.error_mm:.3f} mm "
-                         f"({r.method}, {r.solutions} solution{'s' if r.solutions != 1 else ''})")
+        else:
+            ws = build_workspace(geom, angle_sets=sets)
+    r = solve_ik_batch(geom, targets, ref, method=args.method, cost=args.cost, direction=direction,
+                       workspace=ws, stiffness_model=args.model)
+    reach_mm, reach_from = _reach_tolerance(ws)
+    results = []
+    for i in range(len(r)):
+        results.append({"q_deg": _deg_out(r.q_rad[i]), "position_mm": _round(r.position_mm[i]),
+                        "error_mm": float(np.round(r.error_mm[i], 9)), "method": r.method,
+                        "solutions": int(r.solutions[i]), "reachable": bool(r.error_mm[i] <= reach_mm),
+                        "cost": args.cost, "chain": geom.name})
+    common = {"reach_tolerance_mm": float(np.round(reach_mm, 9)), "reach_tolerance_from": reach_from}
+    far = [i for i, res in enumerate(results) if not res["reachable"]]
+    if lines is None:
+        _warn_out_of_reach(far, results, targets, reach_mm, reach_from, None)
+        res = results[0]
+        q_txt = " ".join(f"{a:g}" for a in res["q_deg"])
+        _emit(args, {**res, **common},
+              f"{geom.name}: q = [{q_txt}] deg, error {r.error_mm[0]:.3f} mm ({r.method}, {res['solutions']} "
+              f"solution{'s' if res['solutions'] != 1 else ''}{'' if res['reachable'] else ', out of reach'})")
+        return 0
+    _warn_out_of_reach(far, results, targets, reach_mm, reach_from, lines)
+    human = "\n".join(f"{args.targets}:{lines[i]}: q = [{' '.join(f'{a:g}' for a in res['q_deg'])}] deg, "
+                      f"error {res['error_mm']:.3f} mm{'' if res['reachable'] else ' (out of reach)'}"
+                      for i, res in enumerate(results))
+    _emit(args, {"results": results, "targets": len(results), "reachable": len(results) - len(far),
+                 "method": r.method, "cost": args.cost, "chain": geom.name, **common}, human)
     return 0
+
+
+def _reach_tolerance(ws):
+    """(tolerance, where it comes from): a target is reachable when the IK error is within
+    the chain's workspace resolution -- stored in the --cache file, or computed when the
+    workspace is small -- and within 5 mm where it is not at hand (meet-in-the-middle chains,
+    large workspaces without a cache)."""
+    if ws is not None and (ws.known_resolution_mm is not None or ws.unique_positions <= RESOLUTION_AT_HAND_POINTS):
+        return ws.resolution_mm(), "workspace resolution"
+    return DEFAULT_REACH_TOLERANCE_MM, "default"
+
+
+def _warn_out_of_reach(far, results, targets, reach_mm, reach_from, lines):
+    if not far:
+        return
+    rule = f"{reach_mm:.3f} mm {'workspace resolution' if reach_from != 'default' else 'default tolerance'}"
+    if lines is None:
+        t = targets[0]
+        print(f"plc ik: warning: target ({t[0]:g}, {t[1]:g}, {t[2]:g}) is out of reach: the nearest tip is "
+              f"{results[0]['error_mm']:.3f} mm away (more than the {rule}); answering with the nearest "
+              "configuration", file=sys.stderr)
+        return
+    shown = ", ".join(str(lines[i]) for i in far[:10]) + (", ..." if len(far) > 10 else "")
+    print(f"plc ik: warning: {len(far)} of {len(results)} targets are out of reach (error above the {rule}): "
+          f"lines {shown}", file=sys.stderr)
 
 
 def _stiffness(args, geom):
@@ -246,9 +323,15 @@ def _stiffness(args, geom):
 
     q = _angles(args.q_deg, geom, "--q-deg")
     if args.tension_n is not None:
-        if not math.isfinite(args.tension_n) or args.tension_n < 0:
-            raise CliError(f"--tension-n: must be >= 0, got {args.tension_n}")
-        tension = np.full(geom.n, float(args.tension_n))
+        T = args.tension_n
+        if not math.isfinite(T) or T < 0:
+            raise CliError(f"--tension-n: must be a finite number >= 0, got {T}")
+        over = np.flatnonzero(T > geom.max_tension_n)
+        if len(over):
+            j = int(over[np.argmin(geom.max_tension_n[over])])
+            raise CliError(f"--tension-n: {T:g} N is above the maximum tendon tension of chain '{geom.name}' "
+                           f"({geom.max_tension_n[j]:g} N, joint {j + 1}'s tendon)")
+        tension = np.full(geom.n, float(T))
     else:
         tension = np.asarray(geom.lock_tension_n, float)
     direction = _direction(args.load_dir, "--load-dir")
@@ -278,6 +361,8 @@ def _workspace(args, geom):
     from .model.workspace import build_workspace, load_or_build_workspace
 
     held = _angles(args.q_deg, geom, "--q-deg")
+    if not 1 <= args.max_configurations <= MAX_ENUMERATED:
+        raise CliError(f"--max-configurations: must be in [1, {MAX_ENUMERATED}], got {args.max_configurations}")
     sets = _workspace_sets(geom, held)
     M = math.prod(len(s) for s in sets)
     if M > args.max_configurations:
@@ -353,7 +438,10 @@ def register(subparsers, load_chain):
 
     p = subparsers.add_parser("ik", help="inverse kinematics: nearest tooth configuration")
     _common(p)
-    p.add_argument("--target-mm", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"))
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--target-mm", type=float, nargs=3, metavar=("X", "Y", "Z"))
+    which.add_argument("--targets", metavar="FILE",
+                       help="many targets, one 'x y z' (mm) a line; JSON: one result per target, in order")
     p.add_argument("--reference-deg", type=float, nargs="+", metavar="Q",
                    help="reference / current joint angles (deg); default all 0")
     p.add_argument("--method", choices=("auto", "kdtree", "mitm"), default="auto")

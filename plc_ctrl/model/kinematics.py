@@ -241,6 +241,8 @@ class ChainGeometry:
     lock_tension_n: tendon tension of every joint when locked, scalar or (n,) (a joint's
         value is its group's tension); default 50 N (the paper's multi-unit experiments).
         Used when a caller does not pass a tension (e.g. ``plc stiffness``).
+    max_tension_n: the most tension each joint's tendon may be given, scalar or (n,) (a
+        joint's value is its group's ``max_tension_n``); default no limit (inf).
     """
 
     name: str
@@ -264,6 +266,7 @@ class ChainGeometry:
     second_moment: str = "polar"
     joint_groups: tuple = ()
     lock_tension_n: np.ndarray | float = 50.0
+    max_tension_n: np.ndarray | float = math.inf
 
     def __post_init__(self):
         L = np.atleast_1d(np.asarray(self.length_mm, dtype=float))
@@ -300,6 +303,11 @@ class ChainGeometry:
         if T.shape != (n,) or np.any(T < 0):
             raise ValueError(f"{self.name}: lock_tension_n must be >= 0, scalar or {n} values")
         object.__setattr__(self, "lock_tension_n", _ro(T))
+        Tmax = np.asarray(self.max_tension_n, dtype=float)
+        Tmax = np.full(n, float(Tmax)) if Tmax.ndim == 0 else Tmax
+        if Tmax.shape != (n,) or np.any(np.isnan(Tmax)) or np.any(Tmax <= 0):
+            raise ValueError(f"{self.name}: max_tension_n must be > 0, scalar or {n} values")
+        object.__setattr__(self, "max_tension_n", _ro(Tmax))
 
     # ---- derived quantities
     @property
