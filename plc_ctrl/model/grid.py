@@ -4,22 +4,25 @@ A ``cKDTree`` query costs ~0.5 us a point even when nothing is near (descending 
 and ~15 us of call overhead for a single point.  Two grids avoid most of that:
 
 * :class:`NearMask` -- a bitset over cubic cells; a cell is set when some point of the set
-  lies within ``reach_mm`` of it (Euclidean distance from the point to the cell's box).  A query point in an unset cell has no point within
-  ``reach_mm``: meet-in-the-middle rows can be skipped before any tree query, exactly.
+  lies within ``reach_mm`` of the cell's box.  A query point in an unset cell has no point
+  within ``reach_mm``: meet-in-the-middle rows can be skipped before any tree query, exactly.
 * :class:`CellIndex` -- the points bucketed by cell.  The closest point of a target's cell
-  bounds the nearest distance, and one cheap ball query of the tree within that bound
-  (plus a tie tolerance) then holds the nearest point and every tie: exact.
+  (or, for an empty cell, a point of the nearest occupied one) bounds the nearest distance,
+  and one cheap ball query of the tree within that bound (plus a tie tolerance) then holds
+  the nearest point and every tie: exact.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from scipy import ndimage
 
 __all__ = ["NearMask", "CellIndex", "row_norm"]
 
 MASK_MAX_BYTES = 32 * 1024 * 1024
 MASK_BUILD_CHUNK = 1 << 17
+PYTHON_DISTANCES = 24  # fewer candidates than this: plain Python beats numpy's call overhead
 
 
 def _cells(x, lo, inv_h, dims):
@@ -99,8 +102,10 @@ class CellIndex:
 
     The tree's ``query`` costs ~20 us of call overhead for one point, its
     ``query_ball_point`` a third of that.  :meth:`nearest` takes the closest point of the
-    target's own cell as an upper bound ``U`` on the nearest distance, then asks the tree for
-    every point within ``U + tie_mm``: that set holds the nearest point and all its ties.
+    target's own cell -- for an empty cell, a point of the nearest occupied cell, from a
+    distance transform of the grid -- as an upper bound ``U`` on the nearest distance, then
+    asks the tree for every point within ``U + tie_mm``: that set holds the nearest point and
+    all its ties.
     (A vectorised 3x3x3-block search for many targets only beat the tree's batch query with
     cells so small that the index outgrew the workspace; the batch IK uses the tree.)
     """
@@ -121,13 +126,18 @@ class CellIndex:
         order = np.argsort(flat, kind="stable")
         self.sorted_points = np.ascontiguousarray(pts[order])
         self.starts = np.searchsorted(flat[order], np.arange(int(np.prod(self.dims)) + 1))
+        # for every cell, a point of the nearest occupied cell (an exact distance transform of
+        # the occupancy): its distance bounds the nearest distance of targets in empty cells
+        occupied = (np.diff(self.starts) > 0).reshape(tuple(int(v) for v in self.dims))
+        near = ndimage.distance_transform_edt(~occupied, return_distances=False, return_indices=True)
+        near_flat = (near[0] * self.dims[1] + near[1]) * self.dims[2] + near[2]
+        self.representative = self.starts[near_flat.reshape(-1)]
         self._lo = [float(v) for v in self.lo]
         self._dims = [int(v) for v in self.dims]
 
     def nearest(self, target, tie_mm: float):
-        """(point index, distance, points within distance + tie_mm), or None when the target's
-        cell is empty or outside the grid (the caller asks the tree).  ``target``: a (3,)
-        float array."""
+        """(point index, distance, points within distance + tie_mm), or None when the target is
+        outside the grid (the caller asks the tree).  ``target``: a (3,) float array."""
         x, y, z = target.tolist()
         inv = self.inv_h
         fx, fy, fz = (x - self._lo[0]) * inv, (y - self._lo[1]) * inv, (z - self._lo[2]) * inv
@@ -136,13 +146,18 @@ class CellIndex:
             return None
         flat = (int(fx) * ny + int(fy)) * nz + int(fz)
         a, b = int(self.starts[flat]), int(self.starts[flat + 1])
-        if a == b:
-            return None
+        if a == b:  # an empty cell: a point of the nearest occupied one
+            a = int(self.representative[flat])
+            b = a + 1
         bound = min(_dist(p, x, y, z) for p in self.sorted_points[a:b].tolist())
         ids = self.tree.query_ball_point(target, bound + tie_mm, 2.0, 0.0, 1, False)  # positional: cheaper
         if len(ids) == 1:
             return ids[0], bound, 1
-        d = [_dist(p, x, y, z) for p in self.points[ids].tolist()]
+        if len(ids) > PYTHON_DISTANCES:
+            diff = self.points[ids] - target
+            d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).tolist()
+        else:
+            d = [_dist(p, x, y, z) for p in self.points[ids].tolist()]
         best = min(d)
         i = d.index(best)
         return ids[i], best, sum(1 for v in d if v <= best + tie_mm)
