@@ -24,7 +24,7 @@ from plc_ctrl.io.eventlog import EventLog
 from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
 from plc_ctrl.reader import argument_problem
-from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.tasks import Task, load_task
 
 EXIT_OK = 0
@@ -202,14 +202,15 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         cfg = load_config(args.config)
-        task = load_task(args.run, cfg) if args.run else None
+        start, _ = starting_estimate(cfg, args.state_dir)  # the dry run starts where the robot is
+        task = load_task(args.run, cfg, start) if args.run else None
         scenario = None
         if args.scenario:
             from plc_ctrl.sim.scenario import check_scenario, load_scenario
 
             scenario = load_scenario(args.scenario)
             check_scenario(scenario, cfg)
-    except ConfigError as e:
+    except (ConfigError, JournalError) as e:
         print(f"plcd: {e}", file=sys.stderr)
         return EXIT_USAGE
 
@@ -254,7 +255,9 @@ def main(argv: list[str] | None = None) -> int:
         print(dumps(result))
     else:
         _print_human(result, task)
-    ok = result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0
+    # a refused goal counts as failed; a joint a goal relied on that ends uncertain fails the run too
+    ok = (result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0
+          and not any(result["needed_uncertain"].values()))
     return EXIT_OK if ok else EXIT_FAULT
 
 

@@ -20,10 +20,33 @@ from plc_ctrl.control.controller import Controller, Goal
 from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.io.bus import BusPort, new_virtual_channel, open_bus
 from plc_ctrl.io.eventlog import EventLog
-from plc_ctrl.io.journal import JOURNAL_NAME, JournalState, JournalWriter, check_fits, read_journal
+from plc_ctrl.io.journal import JOURNAL_NAME, JournalWriter, check_fits, read_journal
 from plc_ctrl.sim import SimRobot
 
 TickHook = Callable[["Session", float, list[Frame]], None]
+
+
+def starting_estimate(cfg: RobotConfig, state_dir: Path | None) -> tuple[Estimate, list[str]]:
+    """What a session starts from: the journal's angles and doubts (and doubt for any joint whose
+    move it shows begun), or the config's initial angles; with notes for the operator. A journal
+    of another robot or shape is refused (JournalError), never replaced."""
+    estimate, notes = Estimate(cfg), []
+    j = read_journal(state_dir) if state_dir is not None else None
+    if j is None:
+        return estimate, notes
+    assert state_dir is not None
+    check_fits(j, cfg.name, {c.name: c.n_joints for c in cfg.chains}, state_dir / JOURNAL_NAME)
+    for chain, qd in j.q_deg.items():
+        estimate.q_rad[chain] = [math.radians(x) for x in qd]
+    for chain, joints in j.uncertain.items():
+        for joint, d in joints.items():
+            estimate.doubt(chain, [joint], d["reason"], 0.0)
+    for chain, joints in j.in_motion.items():
+        estimate.in_motion.update((chain, joint) for joint in joints)
+        estimate.doubt(chain, joints, "restart: the journal shows a move of this joint that was not verified", 0.0)
+        notes.append(f"journal shows a move that did not finish: chain {chain!r} joint(s) {joints}; "
+                     f"the estimate of those joints is uncertain until verified (set_estimate or locate)")
+    return estimate, notes
 
 
 @dataclass
@@ -55,10 +78,7 @@ class Session:
         self.synchronous_journal = False  # lockstep: every record is on disk before the next tick
         estimate = Estimate(cfg)
         if opts.state_dir is not None:
-            j = read_journal(opts.state_dir)
-            if j is not None:
-                check_fits(j, cfg.name, {c.name: c.n_joints for c in cfg.chains}, opts.state_dir / JOURNAL_NAME)
-                self._adopt_journal(j, estimate)
+            estimate, self.notes = starting_estimate(cfg, opts.state_dir)
             self.journal = JournalWriter(opts.state_dir)
         q0 = estimate.q_rad
         self.controller = Controller(cfg, estimate=estimate, clear_node_faults_at_start=opts.clear_node_faults_at_start,
@@ -93,19 +113,6 @@ class Session:
         self.host_port = BusPort(host_bus)
         for n in self.notes:
             self._log({"t": 0.0, "event": "journal_warning", "level": "warning", "message": n})
-
-    def _adopt_journal(self, j: JournalState, estimate: Estimate) -> None:
-        """Start from the journal: its angles, its doubts, and doubt for any move it shows begun."""
-        for chain, qd in j.q_deg.items():
-            estimate.q_rad[chain] = [math.radians(x) for x in qd]
-        for chain, joints in j.uncertain.items():
-            for joint, d in joints.items():
-                estimate.doubt(chain, [joint], d["reason"], 0.0)
-        for chain, joints in j.in_motion.items():
-            estimate.in_motion.update((chain, joint) for joint in joints)
-            estimate.doubt(chain, joints, "restart: the journal shows a move of this joint that was not verified", 0.0)
-            self.notes.append(f"journal shows a move that did not finish: chain {chain!r} joint(s) {joints}; "
-                              f"the estimate of those joints is uncertain until verified (set_estimate or locate)")
 
     def submit(self, goals: list[Goal]) -> None:
         self.controller.submit(goals)
@@ -179,6 +186,7 @@ class Session:
             "uncertain_reasons": reasons,
             "tension_n": self._tensions_by_chain(),
             "goals": list(c.goal_records),
+            "needed_uncertain": c.needed_uncertain(),
             "all_locked": c.all_locked(),
             "ticks": c.stats["ticks"],
             "stats": dict(c.stats),

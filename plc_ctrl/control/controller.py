@@ -48,6 +48,7 @@ class Controller:
             for j in range(1, c.n_joints + 1):
                 self.joints[(c.name, j)] = JointModel(c.name, j)
         make_joint_machine(list(self.joints.values()))
+        self._chain_joints = {c.name: [self.joints[(c.name, j)] for j in range(1, c.n_joints + 1)] for c in cfg.chains}
         self.supervisor = NodeSupervisor(cfg, self.event, clear_node_faults_at_start)
         self.nodes: dict[int, NodeMonitor] = self.supervisor.nodes
         self._group_of_node: dict[int, tuple[ChainConfig, TendonGroupConfig]] = {
@@ -67,6 +68,7 @@ class Controller:
         self._exec: Executor | None = None
         self.declared_load: dict[str, DeclaredLoad] = {}
         self.goal_records: list[dict[str, Any]] = []
+        self._needed: dict[str, set[int]] = {}  # chain → joints the goals that ran relied on
         self._prepare: dict[str, tuple[ChainConfig, TendonGroupConfig]] = {}
         self._phase_start_s = 0.0
         self.stop_requested = False
@@ -143,6 +145,13 @@ class Controller:
 
     def all_locked(self) -> bool:
         return all(m.state == "LOCKED" for m in self.joints.values())  # type: ignore[attr-defined]
+
+    def needed_uncertain(self) -> dict[str, list[int]]:
+        """Per chain, the joints a goal that ran relied on (moved, set, located) that are uncertain now."""
+        needed: dict[str, set[int]] = {c.name: set() for c in self.cfg.chains}
+        for chain, joints in self._needed.items():
+            needed[chain] |= joints
+        return {c: sorted(j for j in js if not self.estimate.known(c, j)) for c, js in needed.items()}
 
     def tension_report(self) -> dict[str, float]:
         return {g.name: round(self.tension(g), 2) for g in self.cfg.groups}
@@ -462,6 +471,9 @@ class Controller:
 
     def _end_goal(self, ex: Executor, outcome: str, error: str | None) -> None:
         self._exec = None
+        if outcome in ("done", "failed"):
+            for chain, joints in ex.needed.items():
+                self._needed.setdefault(chain, set()).update(joints)
         record = {"kind": _kind(ex.goal), "where": ex.where, "outcome": outcome}
         if error:
             record["error"] = error
@@ -664,8 +676,7 @@ class Controller:
         leaves the motor fighting a stale target against locked joints."""
         if self.holding:
             return Mode.HOLD
-        rotating = any(self.joints[(chain.name, j)].state == "ROTATING"  # type: ignore[attr-defined]
-                       for j in range(1, chain.n_joints + 1))
+        rotating = any(m.state == "ROTATING" for m in self._chain_joints[chain.name])  # type: ignore[attr-defined]
         return Mode.POSITION if rotating else Mode.HOLD
 
     def event(self, event: str, level: str = "info", **fields: Any) -> None:

@@ -59,43 +59,59 @@ class _Watch:
     off_track: int = 0  # consecutive samples with the actuator off its commanded position
 
 
+@dataclass(frozen=True)
+class _Consts:
+    """Per group, what the per-sample arithmetic needs (a status frame must stay cheap)."""
+
+    chain: ChainConfig
+    leg_stiffness_n_per_mm: float  # one tendon leg: lift = 2 rise / k_t
+    tooth_height_mm: float
+    tracking_tolerance_mm: float
+
+
 class TendonWatch:
     def __init__(self, ctl: "Controller"):
         self.ctl = ctl
         self._w = {g.name: _Watch() for g in ctl.cfg.groups}
+        cfg = ctl.cfg
+        lag_s = 1.0 / cfg.bus.status_rate_hz + 2.0 * cfg.period_s
+        self._k: dict[str, _Consts] = {}
+        for c in cfg.chains:
+            geometry = _geometry(c)
+            for g in c.groups:
+                # how far a position-controlled actuator may be from its command: the configured
+                # tolerance plus how far the command moves while a status sample travels
+                self._k[g.name] = _Consts(c, geometry.tendon_stiffness_n_per_mm,
+                                          min(c.units[j - 1].tooth_height_mm for j in g.joints),
+                                          cfg.safety.tendon_tracking_tolerance_mm + g.max_speed_mm_s * lag_s)
+        self._band_n = cfg.safety.tipping_deadband_n
+        self._groups = [(c, g, self._w[g.name]) for c in cfg.chains for g in c.groups]
 
     def on_sample(self, g: TendonGroupConfig, tension_n: float, position_mm: float) -> None:
-        w = self._w[g.name]
+        w, k = self._w[g.name], self._k[g.name]
         w.low = w.low + 1 if tension_n < g.engage_tension_n else 0
         w.high = w.high + 1 if tension_n > g.max_tension_n else 0
         w.tension_n = tension_n
         w.position_mm = position_mm
         drv = self.ctl.tendons[g.name]
         if drv.mode == Mode.POSITION and drv.position_mm is not None and not self.ctl.holding:
-            off = abs(position_mm - drv.position_mm) > self.tracking_tolerance_mm(g)
-            w.off_track = w.off_track + 1 if off else 0
+            w.off_track = w.off_track + 1 if abs(position_mm - drv.position_mm) > k.tracking_tolerance_mm else 0
         else:
             w.off_track = 0
         w.rise_n = tension_rise_n(g, tension_n, position_mm)
-        band = self.ctl.cfg.safety.tipping_deadband_n
-        w.rising = w.rising + 1 if w.rise_n > band else 0
-        w.settled = w.settled + 1 if w.rise_n <= band / 2 else 0
-        w.skip = w.skip + 1 if self.lift_mm(g) >= self.tooth_height_mm(g) else 0
+        w.rising = w.rising + 1 if w.rise_n > self._band_n else 0
+        w.settled = w.settled + 1 if w.rise_n <= self._band_n / 2 else 0
+        lift = 2.0 * w.rise_n / k.leg_stiffness_n_per_mm  # model.stiffness.ring_lift_mm, on a float
+        w.skip = w.skip + 1 if lift >= k.tooth_height_mm else 0
 
     def tracking_tolerance_mm(self, g: TendonGroupConfig) -> float:
-        """How far a position-controlled actuator may be from its command: the configured
-        tolerance plus how far the command moves while a status sample travels (a status period
-        and two control periods at full speed)."""
-        cfg = self.ctl.cfg
-        lag_s = 1.0 / cfg.bus.status_rate_hz + 2.0 * cfg.period_s
-        return cfg.safety.tendon_tracking_tolerance_mm + g.max_speed_mm_s * lag_s
+        return self._k[g.name].tracking_tolerance_mm
 
     def lift_mm(self, g: TendonGroupConfig) -> float:
-        return float(ring_lift_mm(_geometry(self.ctl.cfg.chain_of_group(g.name)), self._w[g.name].rise_n))
+        return float(ring_lift_mm(_geometry(self._k[g.name].chain), self._w[g.name].rise_n))
 
     def tooth_height_mm(self, g: TendonGroupConfig) -> float:
-        chain = self.ctl.cfg.chain_of_group(g.name)
-        return min(chain.units[j - 1].tooth_height_mm for j in g.joints)
+        return self._k[g.name].tooth_height_mm
 
     def restart(self, g: TendonGroupConfig) -> None:
         """The group was released or re-locked: a tipping episode ends with it."""
@@ -129,57 +145,57 @@ class TendonWatch:
         """What the rise says, in every state (a fault holds the robot, the load goes on):
         rings tipping, teeth that may have skipped (those joints become uncertain)."""
         ctl = self.ctl
-        for c in ctl.cfg.chains:
-            for g in c.groups:
-                w = self._w[g.name]
-                if not self._held(c, g):
-                    continue
-                if w.rising >= 2 and not w.tipping:
-                    w.tipping = True
-                    ctl.stats["overloads"] += 1
-                    ctl.event("ring_tipping", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
-                              tension_n=round(w.tension_n, 2), **self.estimate(c, g))
-                if w.skip >= 2 and not w.skipped:
-                    w.skipped = True
-                    est = self.estimate(c, g)
-                    reason = (f"teeth may have skipped: ring lift up to {est['lift_mm']:g} mm ≥ tooth height "
-                              f"{est['tooth_height_mm']:g} mm (opening moment ~{est['moment_nmm']:g} N·mm)")
-                    ctl.event("teeth_may_have_skipped", level="warning", chain=c.name, group=g.name,
-                              joints=list(g.joints), **est)
-                    ctl.doubt(c.name, g.joints, reason, now_s)
-                if w.tipping and w.settled >= 2:
-                    w.tipping = w.skipped = False
-                    ctl.event("ring_tipping_cleared", chain=c.name, group=g.name, tension_n=round(w.tension_n, 2))
+        for c, g, w in self._groups:
+            news = ((w.rising >= 2 and not w.tipping) or (w.skip >= 2 and not w.skipped)
+                    or (w.tipping and w.settled >= 2))
+            if not news or not self._held(c, g):  # the common case: a few comparisons
+                continue
+            if w.rising >= 2 and not w.tipping:
+                w.tipping = True
+                ctl.stats["overloads"] += 1
+                ctl.event("ring_tipping", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
+                          tension_n=round(w.tension_n, 2), **self.estimate(c, g))
+            if w.skip >= 2 and not w.skipped:
+                w.skipped = True
+                est = self.estimate(c, g)
+                reason = (f"teeth may have skipped: ring lift up to {est['lift_mm']:g} mm ≥ tooth height "
+                          f"{est['tooth_height_mm']:g} mm (opening moment ~{est['moment_nmm']:g} N·mm)")
+                ctl.event("teeth_may_have_skipped", level="warning", chain=c.name, group=g.name,
+                          joints=list(g.joints), **est)
+                ctl.doubt(c.name, g.joints, reason, now_s)
+            if w.tipping and w.settled >= 2:
+                w.tipping = w.skipped = False
+                ctl.event("ring_tipping_cleared", chain=c.name, group=g.name, tension_n=round(w.tension_n, 2))
 
     def check(self, now_s: float) -> bool:
         """The faults (while the robot runs): False when one latched."""
         ctl = self.ctl
-        mover = ctl.active_mover()
-        for c in ctl.cfg.chains:
-            for g in c.groups:
-                w = self._w[g.name]
-                if w.high >= 2:
-                    ctl.fault(f"chain {c.name!r} group {g.name!r}: tension {w.tension_n:.1f} N above "
-                              f"max_tension_n {g.max_tension_n:g} N")
-                    return False
-                if w.off_track >= 2:
-                    drv = ctl.tendons[g.name]
-                    ctl.doubt(c.name, g.joints, f"tendon {g.name!r} actuator did not follow its command", now_s)
-                    ctl.fault(f"chain {c.name!r} tendon {g.name!r}: actuator at {w.position_mm:.2f} mm, commanded "
-                              f"{drv.position_mm:.2f} mm (beyond {self.tracking_tolerance_mm(g):.2f} mm): "
-                              f"a stuck actuator?")
-                    return False
-                if not self._held(c, g):
-                    continue
-                if w.low >= 2:
-                    ctl.fault(f"chain {c.name!r} group {g.name!r}: lost tension while locked "
-                              f"({w.tension_n:.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
-                              f"joints {list(g.joints)} may be free")
-                    return False
-                if w.tipping and mover is not None and mover.move.chain == c.name:
-                    ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is "
-                              f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
-                    return False
+        for c, g, w in self._groups:
+            if not (w.high >= 2 or w.off_track >= 2 or w.low >= 2 or w.tipping):
+                continue  # the common case: a few comparisons
+            if w.high >= 2:
+                ctl.fault(f"chain {c.name!r} group {g.name!r}: tension {w.tension_n:.1f} N above "
+                          f"max_tension_n {g.max_tension_n:g} N")
+                return False
+            if w.off_track >= 2:
+                drv = ctl.tendons[g.name]
+                ctl.doubt(c.name, g.joints, f"tendon {g.name!r} actuator did not follow its command", now_s)
+                ctl.fault(f"chain {c.name!r} tendon {g.name!r}: actuator at {w.position_mm:.2f} mm, commanded "
+                          f"{drv.position_mm:.2f} mm (beyond {self.tracking_tolerance_mm(g):.2f} mm): "
+                          f"a stuck actuator?")
+                return False
+            if not self._held(c, g):
+                continue
+            if w.low >= 2:
+                ctl.fault(f"chain {c.name!r} group {g.name!r}: lost tension while locked "
+                          f"({w.tension_n:.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
+                          f"joints {list(g.joints)} may be free")
+                return False
+            mover = ctl.active_mover()
+            if w.tipping and mover is not None and mover.move.chain == c.name:
+                ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is "
+                          f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
+                return False
         return True
 
 

@@ -139,6 +139,8 @@ class TurnExecutor(JointMovesExecutor):
         if delta == 0:
             return []
         frm = self.ctl.estimate.tooth(chain.name, g.joint)
+        if self.ctl.estimate.known(chain.name, g.joint):
+            self.needed = {chain.name: {g.joint}}  # (a turn of an uncertain joint relies on nothing)
         # taken as asked, not the short way: a whole turn (screwing) is still a turn
         return [JointMove(chain.name, g.joint, group.name, frm, delta, chain.teeth)]
 
