@@ -24,7 +24,8 @@ from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
 
 from . import safety
 from .estimate import Estimate
-from .goals import Executor, executor_for
+from .goals.base import Executor
+from .goals.registry import executor_for
 from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, Wait
 from .nodes import NodeMonitor, NodeSupervisor, fault_names
 from .locking import PENDING, Locking
@@ -367,8 +368,12 @@ class Controller:
             for g in c.groups:
                 tension = self.tension(g)
                 if g not in unlocked:
-                    if any(self.joints[(c.name, j)].state != "LOCKED" for j in g.joints):  # type: ignore[attr-defined]
-                        self.commit_lock(c, g, now_s)  # e.g. a fault struck before the release took hold
+                    off = [j for j in g.joints if self.estimate.off_tooth_rad(c.name, j) > 1e-6]
+                    if off:  # locked, so on some tooth; which one, the estimate cannot say
+                        self.doubt(c.name, off, "found locked at start-up with an angle off its teeth: its tooth "
+                                   "is a guess", now_s)
+                    if off or any(self.joints[(c.name, j)].state != "LOCKED" for j in g.joints):  # type: ignore[attr-defined]
+                        self.commit_lock(c, g, now_s)  # (e.g. a fault struck before the release took hold)
                     continue
                 if tension < g.engage_tension_n:
                     self.doubt(c.name, g.joints, f"found free at start-up (tendon at {tension:.1f} N): it could have "

@@ -70,8 +70,10 @@ class Locking:
             return "locking"
         if mon.samples - drv.settle_from < 2:
             return "settling"
-        if t < min(g.engage_tension_n, drv.target_tension_n - tension_tolerance_n(drv)):
-            return f"chain {chain.name!r}: tendon {g.name!r} did not hold its lock (tension {t:.1f} N)"
+        floor = min(g.lock_tension_min_n, drv.target_tension_n - 3.0 * tension_tolerance_n(drv))
+        if t < floor:
+            return (f"chain {chain.name!r}: tendon {g.name!r} did not hold its lock (tension {t:.1f} N, "
+                    f"{drv.target_tension_n:g} N programmed)")
         return self._verify(chain, g, now_s)
 
     def short_mm(self, g: TendonGroupConfig) -> float | None:
@@ -140,17 +142,14 @@ class Locking:
         ctl.estimate.q_rad[chain.name][seat.joint - 1] = seat.joint_start_rad + (measured - seat.shaft_start_rad)
         short = self.short_mm(g)
         seat.dropped = seat.dropped + 1 if short is not None and short <= 0.5 * ctl.watch.tooth_height_mm(g) else 0
-        if seat.dropped >= 2:  # the ring is in a gap: stop, and settle the lock again
+        if seat.dropped >= 2:  # the ring is in a gap: stop, and lock again (the tendon is a tooth longer)
             del self._seats[g.name]
             ctl.shaft_cmd_rad[chain.name] = measured
             ctl.joints[(chain.name, seat.joint)].lock()  # type: ignore[attr-defined]
-            drv = ctl.tendons[g.name]
-            pos = ctl.tendon_position(g)
-            drv.hold(pos if pos is not None else drv.expected_position_mm(ctl.tension(g)))
-            drv.settle_from = ctl.nodes[g.node_id].samples
+            ctl.tendons[g.name].start_lock(now_s, ctl.tension(g))
             ctl.event("seated", chain=chain.name, joint=seat.joint,
                       turned_deg=round(math.degrees(measured - seat.shaft_start_rad), 3))
-            return "settling"
+            return "locking"
         ctl.shaft_cmd_rad[chain.name] = seat.move.position_at(now_s)
         if seat.move.done(now_s) and now_s - seat.move.start_s > seat.move.duration_s + 0.5:
             del self._seats[g.name]

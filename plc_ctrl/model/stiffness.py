@@ -358,8 +358,9 @@ def load_moments_nmm(geometry: ChainGeometry, q_rad, force_n, unit: int = 0, off
     Vectorised over configurations ``q_rad`` (..., n).
     """
     q = np.asarray(q_rad, float)
-    Rf, pf = chain_frames(q, geometry.length_mm, geometry.beta_rad)
     n = geometry.n
+    lead = q.shape[:-1]
+    Rf, pf = chain_frames(q.reshape(-1, n), geometry.length_mm, geometry.beta_rad)  # any leading axes
     k = n if int(unit) == 0 else int(unit)
     if not 1 <= k <= n:
         raise ValueError(f"{geometry.name}: load unit must be 0 (the tool tip) or 1..{n}, got {unit}")
@@ -367,7 +368,7 @@ def load_moments_nmm(geometry: ChainGeometry, q_rad, force_n, unit: int = 0, off
     point = pf[..., k, :] + np.einsum("...ij,j->...i", Rf[..., k, :, :], offset)
     f = np.asarray(force_n, float).reshape(3)
     mag = float(np.linalg.norm(f))
-    shape = q.shape[:-1] + (n,)
+    shape = lead + (n,)
     if mag == 0.0:
         return np.zeros(shape), np.zeros(shape)
     Rj, oj = Rf[..., :n, :, :], pf[..., :n, :]  # joint j (0-based) sits in frame j: exit of unit j-1
@@ -376,7 +377,7 @@ def load_moments_nmm(geometry: ChainGeometry, q_rad, force_n, unit: int = 0, off
     loaded = np.arange(n) < k
     opening = np.where(loaded, mag * np.clip(opening_lever_mm(lever, u_loc, geometry.fulcrum_mm), 0.0, None), 0.0)
     axial = np.where(loaded, np.cross(lever, u_loc * mag)[..., 2], 0.0)
-    return opening, axial
+    return opening.reshape(shape), axial.reshape(shape)
 
 
 def ring_lift_mm(geometry: ChainGeometry, tension_rise_n):

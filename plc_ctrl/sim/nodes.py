@@ -355,9 +355,10 @@ class ShaftNode(SimNode):
         if msg.name != "ShaftSetpoint":
             return
         angle = float(msg.signals["angle_rad"])
-        if self.state == NodeState.OPERATIONAL and abs(angle - self.target_rad) > MAX_SHAFT_SETPOINT_JUMP_RAD:
+        moving = int(msg.signals["mode"]) == Mode.POSITION
+        if self.state == NodeState.OPERATIONAL and moving and abs(angle - self.target_rad) > MAX_SHAFT_SETPOINT_JUMP_RAD:
             self.latch(Fault.BAD_SETPOINT)  # a streamed trajectory never jumps this far in one step
-            return
+            return  # (a HOLD setpoint's angle commands nothing: the motor may have been back-driven)
         if not self.accept_setpoint(now_s, int(msg.signals["mode"]), int(msg.signals["counter"])):
             return
         if int(msg.signals["mode"]) == Mode.POSITION:

@@ -104,6 +104,12 @@ class DryRun:
         if isinstance(goal, SetStiffness):
             return self._stiffness(kind, goal)
         if isinstance(goal, SetEstimate):
+            chain = self.cfg.chain(goal.chain)
+            for j, q in enumerate(goal.q_rad, start=1):
+                g = chain.group_of_joint(j)
+                if q is not None and self.tension[g.name] == SLACK:
+                    raise PlanError(f"chain {chain.name!r} joint {j} is not locked (group {g.name!r} is slack): lock "
+                                    f"it before saying where it is")
             for j, q in enumerate(goal.q_rad, start=1):
                 if q is not None:
                     self.teeth[goal.chain][j - 1] = int(round(q / self.cfg.chain(goal.chain).tooth_rad))

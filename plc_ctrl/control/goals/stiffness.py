@@ -10,6 +10,8 @@ at the new tension (its joints stay uncertain: they may have moved while complia
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
@@ -43,7 +45,7 @@ def resolve_targets(cfg: RobotConfig, goal: SetStiffness, q_rad: np.ndarray,
             if need[g.name] > g.max_tension_n:
                 raise StiffnessError(f"tension_n auto: group {g.name!r} would need {need[g.name]:.1f} N to hold the "
                                      f"declared load (× {sf:g}), above its max_tension_n {g.max_tension_n:g} N")
-            out[g.name] = round(max(need[g.name], g.lock_tension_min_n), 2)
+            out[g.name] = math.ceil(max(need[g.name], g.lock_tension_min_n) * 100.0) / 100.0  # up: it must hold
         return out
     t = float(goal.tension)
     what = f"preset {goal.preset!r} ({t:g} N)" if goal.preset else f"{t:g} N"

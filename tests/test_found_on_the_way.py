@@ -1,0 +1,131 @@
+"""What the controller-core rework found on the way: the stall after a clear, a lost ENABLE or
+DISABLE, duplicated status frames."""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from firmware_protocol import Command, NodeState, frame_id
+from plc_ctrl.config import load_config
+from plc_ctrl.control.goals.kinds import MoveJoint, RotateJoint, Wait
+from plc_ctrl.io.faultbus import Duplicate, by_message
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.sim.faults import PlantFault
+from plc_ctrl.sim.scenario import Scenario
+
+from .conftest import InvariantChecker, assert_angles_equal, config_path
+
+R = math.radians
+
+
+class DropCommands:
+    """Wraps the host's bus: drops the first ``count`` NodeCommand frames ``command`` to ``node``."""
+
+    def __init__(self, inner: can.BusABC, node: int, command: Command, count: int = 1):
+        self.inner, self.id, self.data, self.left = inner, frame_id("NodeCommand", node), bytes([int(command)]), count
+        self.dropped = 0
+
+    def send(self, msg: can.Message, timeout=None):
+        if msg.arbitration_id == self.id and bytes(msg.data) == self.data and self.left:
+            self.left -= 1
+            self.dropped += 1
+            return
+        self.inner.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        return self.inner.recv(timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+
+
+def logged(session):
+    events = []
+    orig = session._handle_events
+    session._handle_events = lambda evs: (events.extend(evs), orig(evs))
+    return events
+
+
+def test_after_an_estop_and_a_clear_the_next_move_runs():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    session = Session(cfg, SessionOptions())
+    chk = InvariantChecker(cfg)
+    session.hooks.append(chk)
+    c = session.controller
+    session.submit([MoveJoint("arm", 2, R(108))])
+    k = 0
+    while not c.state.endswith("ROTATE") or c.q_deg()["arm"][1] < 40.0:
+        session.tick(k * cfg.period_s)
+        k += 1
+    c.request_estop()
+    session.tick(k * cfg.period_s)
+    k += 1
+    c.request_clear_faults()  # at once: the nodes' heartbeats do not show the e-stop yet
+    while c.top_state != "IDLE" or c.busy:
+        session.tick(k * cfg.period_s)
+        k += 1
+        assert k < 5000, c.fault_reason
+    # a known joint moves (it used to stall: the shaft fought the relock's back-drive); the joint
+    # stopped mid-turn is uncertain: an absolute target on it is refused, a relative turn runs
+    c.submit([MoveJoint("arm", 4, R(72)), MoveJoint("arm", 2, R(0)), RotateJoint("arm", 2, R(36))])
+    r = run_lockstep(session, 60.0)
+    session.close()
+    assert r["state"] == "STOPPED", r["fault"]
+    assert [g["outcome"] for g in r["goals"]][-3:] == ["done", "refused", "done"]
+    assert r["uncertain_joints"] == [2]
+    assert_angles_equal(r["q_deg_true"][2:], [0, 72, 0])
+    assert r["sim"]["ambiguous_shaft_moves"] == 0
+
+
+def test_a_lost_enable_is_sent_again():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    wrap = {}
+    session = Session(cfg, SessionOptions(wrap_host_bus=lambda b: wrap.setdefault("w", DropCommands(b, 3, Command.ENABLE))))
+    events = logged(session)
+    session.submit([MoveJoint("arm", 3, R(36))])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    assert wrap["w"].dropped == 1
+    assert r["state"] == "STOPPED" and r["goals_done"] == 1, r["fault"]
+    retries = [e for e in events if e["event"] == "enable_retry"]
+    assert [e["node"] for e in retries] == [3]
+
+
+def test_at_stop_plcd_waits_until_every_node_is_disabled_and_names_one_that_is_not():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    # the first DISABLE to node 2 is lost: sent again, and the stop still ends with every node disabled
+    session = Session(cfg, SessionOptions(wrap_host_bus=lambda b: DropCommands(b, 2, Command.DISABLE, count=1)))
+    session.submit([Wait(0.1)])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    assert r["state"] == "STOPPED"
+    assert all(n.state == NodeState.PRE_OPERATIONAL for n in session.sim.nodes.values())
+    # every DISABLE to node 2 lost: the stop is bounded, and says which node stayed OPERATIONAL
+    session = Session(cfg, SessionOptions(wrap_host_bus=lambda b: DropCommands(b, 2, Command.DISABLE, count=10**6)))
+    events = logged(session)
+    session.submit([Wait(0.1)])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    assert r["state"] == "STOPPED"
+    late = [e for e in events if e["event"] == "nodes_not_disabled"]
+    assert late and late[0]["nodes"] == ["node 2 (j2) is still OPERATIONAL"]
+    stop_t = [e["t"] for e in events if e["event"] == "stopped"][0]
+    begin_t = [e["t"] for e in events if e["event"] == "goal_done"][0]
+    assert stop_t - begin_t <= cfg.safety.stop_timeout_s + 0.05
+
+
+def test_a_duplicated_status_frame_is_dropped_not_counted_as_255_lost():
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    dup = Duplicate(match=by_message("TendonStatus"), rate=0.3, direction="rx")
+    session = Session(cfg, SessionOptions(scenario=Scenario("dup", "", 5, (dup,), (), (), ())))
+    # and a one-sample tension spike that arrives twice must not look like a tendon lost
+    session.sim.inject(PlantFault("sensor_spike", start_s=1.0, node=3, signal="tension_n", value=-35.0))
+    session.submit([MoveJoint("arm", 5, R(36)), Wait(1.0)])
+    r = run_lockstep(session, 20.0)
+    session.close()
+    assert r["state"] == "STOPPED", r["fault"]
+    assert r["injected"]["duplicated"] > 50
+    assert r["stats"]["stale_frames"] == r["injected"]["duplicated"]
+    assert all(n["status_counter_gaps"] == 0 for n in r["nodes"].values())
