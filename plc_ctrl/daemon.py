@@ -161,6 +161,15 @@ def _print_human(result: dict[str, Any], task: Task | None) -> None:
         timing += f", {result['sim_s']:.2f} s simulated"
     timing += f", {result['wall_s']:.2f} s wall"
     print(f"  {timing}; all joints locked: {result['all_locked']}")
+    unc, why = result["uncertain_joints"], result["uncertain_reasons"]
+    per_chain = unc.items() if isinstance(unc, dict) else [(None, unc)]
+    for ch, joints in per_chain:
+        reasons = why[ch] if ch is not None else why
+        for j in joints:
+            print(f"  uncertain: {(ch + ' ') if ch else ''}joint {j}: {reasons[str(j)]}")
+    for g in result.get("goals", []):
+        if g["outcome"] != "done":
+            print(f"  goal {g['where'] or g['kind']} ({g['kind']}) {g['outcome']}" + (f": {g['error']}" if g.get("error") else ""))
     for n in result.get("notes", []):
         print(f"  note: {n}")
 

@@ -1,4 +1,4 @@
-"""Host-side safety limits and invariant checks (DESIGN.md §5), pure functions."""
+"""Host-side safety limits and invariant checks (docs/architecture.md), pure functions."""
 
 from __future__ import annotations
 
