@@ -38,6 +38,8 @@ def read_chain(s: _Reader, cfg: RobotConfig) -> ChainConfig:
     name = s.raw("chain", None)
     if name is not None and not isinstance(name, str):
         s.fail(f"must be a chain name, got {name!r}", "chain")
+    if name is None and len(cfg.chains) != 1:
+        s.fail(f"the robot has {len(cfg.chains)} chains ({', '.join(c.name for c in cfg.chains)}): name one", "chain")
     try:
         return cfg.chain(name)
     except ConfigError as e:
