@@ -26,8 +26,8 @@ from . import safety
 from .estimate import Estimate
 from .goals.base import Executor
 from .goals.registry import executor_for
-from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, Wait
-from .nodes import NodeMonitor, NodeSupervisor, fault_names
+from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, Wait, goal_kind
+from .nodes import NodeMonitor, NodeSupervisor
 from .locking import PENDING, Locking
 from .overload import TendonWatch
 from .planner import moves_hold_problem, programmed_hold_problem
@@ -449,7 +449,7 @@ class Controller:
             self.goals_aborted += len(dropped)
             self.event("goals_aborted", level="warning", why=why, where=[g.where for g in dropped])
             for g in dropped:
-                self.goal_records.append({"kind": _kind(g), "where": g.where, "outcome": "aborted", "error": why})
+                self.goal_records.append({"kind": goal_kind(g), "where": g.where, "outcome": "aborted", "error": why})
         self.goals.clear()
 
     def _next_goal(self, now_s: float) -> None:
@@ -479,7 +479,7 @@ class Controller:
         if outcome in ("done", "failed"):
             for chain, joints in ex.needed.items():
                 self._needed.setdefault(chain, set()).update(joints)
-        record = {"kind": _kind(ex.goal), "where": ex.where, "outcome": outcome}
+        record = {"kind": goal_kind(ex.goal), "where": ex.where, "outcome": outcome}
         if error:
             record["error"] = error
         record.update(ex.fields())
@@ -687,11 +687,3 @@ class Controller:
     def event(self, event: str, level: str = "info", **fields: Any) -> None:
         self._events.append({"t": round(self._now_s, 6), "event": event, "level": level, **fields})
 
-
-def _kind(goal: Any) -> str:
-    from .goals.kinds import goal_kind
-
-    return goal_kind(goal)
-
-
-_ = fault_names  # re-exported for callers that named it here
