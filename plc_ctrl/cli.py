@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from plc_ctrl.config import ConfigError, load_config
 
@@ -19,12 +20,15 @@ def load_chain(config_path: str, chain: str | None):
 
 
 def _cmd_check_task(args: argparse.Namespace) -> int:
+    from plc_ctrl.io.journal import JournalError
+    from plc_ctrl.runtime import starting_estimate
     from plc_ctrl.tasks import load_task
 
     try:
         cfg = load_config(args.config)
-        task = load_task(args.task, cfg)
-    except ConfigError as e:
+        start, _ = starting_estimate(cfg, args.state_dir)  # from the journal, as plcd --state-dir would
+        task = load_task(args.task, cfg, start)
+    except (ConfigError, JournalError) as e:
         print(f"plc: {e}", file=sys.stderr)
         return 2
     out = {"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True,
@@ -58,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     ct = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
     ct.add_argument("--config", required=True)
     ct.add_argument("task")
+    ct.add_argument("--state-dir", type=Path, help="dry-run from this plcd state directory's journal (its doubts too)")
     ct.add_argument("--json", action="store_true")
     ct.set_defaults(func=_cmd_check_task)
     return p

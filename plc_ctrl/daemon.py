@@ -25,6 +25,7 @@ from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
 from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
+from plc_ctrl.signals import Signals
 from plc_ctrl.tasks import Task, load_task
 
 EXIT_OK = 0
@@ -84,23 +85,28 @@ async def _sleep_until(deadline: float) -> None:
         pass
 
 
-async def run_realtime(session: Session, duration_s: float | None = None) -> LoopTiming:
+async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None) -> LoopTiming:
     c = session.controller
     period = session.cfg.period_s
     timing = LoopTiming(period)
     loop = asyncio.get_running_loop()
-    stop_signals = 0
+    signals = signals or Signals()
 
     def on_signal() -> None:
-        nonlocal stop_signals
-        stop_signals += 1
+        signals.stops += 1
         c.request_stop()
-        session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "count": stop_signals})
+        session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "count": signals.stops})
 
     def on_clear() -> None:
+        signals.clears += 1
         c.request_clear_faults()
         session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "signal": "SIGUSR1",
                       "action": "clear faults"})
+
+    if signals.stops:  # one came during start-up
+        c.request_stop()
+    if signals.clears:
+        c.request_clear_faults()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal)
@@ -120,7 +126,7 @@ async def run_realtime(session: Session, duration_s: float | None = None) -> Loo
             if c.state == "STOPPED":
                 break
             if c.state == "FAULT":
-                if stop_signals:
+                if signals.stops:
                     break
                 if getattr(session, "exit_when_idle", False):  # a task run ends on a fault, after a short hold
                     fault_since = woke if fault_since is None else fault_since
@@ -170,6 +176,8 @@ def _print_human(result: dict[str, Any], task: Task | None) -> None:
     for g in result.get("goals", []):
         if g["outcome"] != "done":
             print(f"  goal {g['where'] or g['kind']} ({g['kind']}) {g['outcome']}" + (f": {g['error']}" if g.get("error") else ""))
+    for n in result.get("nodes_not_disabled", []):
+        print(f"  not disabled at stop: {n} (its watchdog will trip; check the bus)")
     for n in result.get("notes", []):
         print(f"  note: {n}")
 
@@ -198,6 +206,17 @@ def _state_dir_problem(state_dir: Path) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """plcd, with its signals from here on (``plc_ctrl.plcd.main`` installs them before this
+    module's imports)."""
+    signals = Signals()
+    signals.install()
+    try:
+        return run(argv, signals)
+    finally:
+        signals.restore()
+
+
+def run(argv: list[str] | None, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
     if args.interface and not args.channel:
         print("plcd: --interface needs --channel (e.g. --interface socketcan --channel can0)", file=sys.stderr)
@@ -247,10 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         if task:
             session.submit(list(task.goals))
         if args.sim and task and not args.realtime:
-            result = run_lockstep(session, args.max_sim_s)
+            result = run_lockstep(session, args.max_sim_s, signals)
         else:
             session.exit_when_idle = task is not None  # type: ignore[attr-defined]
-            timing = asyncio.run(run_realtime(session, args.duration_s))
+            timing = asyncio.run(run_realtime(session, args.duration_s, signals))
             result = session.summary()
             result["loop"] = timing.report()
         result["wall_s"] = round(time.monotonic() - wall0, 3)
@@ -266,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         _print_human(result, task)
     # a refused goal counts as failed; a joint a goal relied on that ends uncertain fails the run too
     ok = (result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0
-          and not any(result["needed_uncertain"].values()))
+          and not any(result["needed_uncertain"].values()) and not result["nodes_not_disabled"])
     return EXIT_OK if ok else EXIT_FAULT
 
 

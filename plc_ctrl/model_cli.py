@@ -50,10 +50,11 @@ def _finite(values, what):
     return a
 
 
-def _in_range(value, what, lo, hi):
-    """A finite scalar in [lo, hi], or a CliError naming the option."""
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
-        raise CliError(f"{what}: must be a finite number in [{lo:g}, {hi:g}], got {value}")
+def _in_range(value, what, lo, hi, lo_open=False):
+    """A finite scalar in [lo, hi] (``(lo, hi]`` with ``lo_open``), or a CliError naming the option."""
+    above = value > lo if lo_open else value >= lo
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and above and value <= hi):
+        raise CliError(f"{what}: must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {value}")
     return value
 
 
@@ -395,7 +396,7 @@ def _locate(args, geom):
     from .model.locate import locate_configurations
 
     tip = _point_mm(args.tip_mm, "--tip-mm")
-    tol = _in_range(args.tolerance_mm, "--tolerance-mm", 0.0, MAX_TARGET_MM)
+    tol = _in_range(args.tolerance_mm, "--tolerance-mm", 0.0, MAX_TARGET_MM, lo_open=True)
     if not 0 <= args.max_listed <= MAX_LISTED:
         raise CliError(f"--max-listed: must be in [0, {MAX_LISTED}], got {args.max_listed}")
     known = _known_deg(args.known_deg, geom)

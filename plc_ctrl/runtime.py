@@ -187,6 +187,7 @@ class Session:
             "tension_n": self._tensions_by_chain(),
             "goals": list(c.goal_records),
             "needed_uncertain": c.needed_uncertain(),
+            "nodes_not_disabled": list(c.nodes_not_disabled),
             "all_locked": c.all_locked(),
             "ticks": c.stats["ticks"],
             "stats": dict(c.stats),
@@ -228,16 +229,26 @@ class Session:
         return {c.name: {g.name: t[g.name] for g in c.groups} for c in self.cfg.chains}
 
 
-def run_lockstep(session: Session, max_sim_s: float = 600.0) -> dict[str, Any]:
-    """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time."""
+def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None) -> dict[str, Any]:
+    """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time.
+    ``signals`` (``stops``/``clears`` counters, e.g. plcd's) are acted on between ticks."""
     c = session.controller
     session.synchronous_journal = True
     period = session.cfg.period_s
     min_s = session.opts.scenario.duration_s if session.opts.scenario is not None else 0.0
     k = 0
     fault_tick: int | None = None
+    seen_stops = seen_clears = 0
     while True:
         now_s = k * period
+        if signals is not None and (signals.stops, signals.clears) != (seen_stops, seen_clears):
+            if signals.stops > seen_stops:
+                c.request_stop()
+                if c.top_state == "FAULT":
+                    break  # nothing to finish: a held robot stops where it is
+            if signals.clears > seen_clears:
+                c.request_clear_faults()
+            seen_stops, seen_clears = signals.stops, signals.clears
         session.tick(now_s)
         k += 1
         if c.state == "STOPPED":

@@ -32,7 +32,7 @@ from .locking import PENDING, Locking
 from .overload import TendonWatch
 from .planner import moves_hold_problem, programmed_hold_problem
 from .states import JointModel, RobotModel, begin_trigger, make_joint_machine, make_robot_machine, phase_trigger
-from .tendons import TendonDriver
+from .tendons import TendonDriver, tension_tolerance_n
 
 __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLoad", "NodeMonitor"]
 
@@ -54,6 +54,7 @@ class Controller:
         self.nodes: dict[int, NodeMonitor] = self.supervisor.nodes
         self._group_of_node: dict[int, tuple[ChainConfig, TendonGroupConfig]] = {
             g.node_id: (c, g) for c in cfg.chains for g in c.groups}
+        self._chain_of_shaft = {c.shaft.node_id: c for c in cfg.chains}
         self.tendons: dict[str, TendonDriver] = {
             g.name: TendonDriver(g, target_tension_n=g.locked_tension_n) for g in cfg.groups}
         self.watch = TendonWatch(self)
@@ -83,11 +84,13 @@ class Controller:
         self._journal_out: list[tuple[int, dict[str, Any]]] = []
 
         self.fault_reason: str | None = None
+        self.nodes_not_disabled: list[str] = []  # at stop: still OPERATIONAL (their watchdogs will trip)
         self.goals_done = 0
         self.goals_failed = 0
         self.goals_aborted = 0
         self.stats = {"ticks": 0, "protocol_errors": 0, "unknown_nodes": 0, "clamped_setpoints": 0,
-                      "frames_in": 0, "frames_out": 0, "overloads": 0, "stale_frames": 0}
+                      "frames_in": 0, "frames_out": 0, "overloads": 0, "stale_frames": 0,
+                      "implausible_samples": 0}
         self._events: list[dict[str, Any]] = []
         self._now_s = 0.0
 
@@ -211,6 +214,9 @@ class Controller:
                 self.event("protocol_error", level="warning",
                            error=f"node {mon.node_id} ({mon.name}) sent {msg.name}, expected {expected}")
                 return
+            if msg.name == "ShaftStatus" and not self._plausible_shaft(mon, msg.signals, now_s):
+                self.stats["implausible_samples"] += 1
+                return
             if not mon.on_status(now_s, msg.signals):
                 self.stats["stale_frames"] += 1
                 return
@@ -218,6 +224,26 @@ class Controller:
             if owner is not None:
                 self.watch.on_sample(owner[1], float(msg.signals["tension_n"]), float(msg.signals["position_mm"]))
         # frames from other hosts (setpoints, commands) are not ours to act on
+
+    def _plausible_shaft(self, mon: NodeMonitor, s: dict[str, Any], now_s: float) -> bool:
+        """A shaft angle the dead reckoning counts from must be one the motor can have reached:
+        a sample that jumps from both the last taken and the last received one is a spike, and is
+        refused (a real jump is taken one sample later, when the next agrees with it)."""
+        prev = mon.last_received.get("angle_rad")
+        mon.last_received = s
+        taken = mon.status.get("angle_rad")
+        if taken is None or prev is None:
+            return True
+        chain = self._chain_of_shaft[mon.node_id]
+        dt = max(now_s - mon.last_status_s, 1.0 / self.cfg.bus.status_rate_hz)
+        reach = 2.0 * chain.shaft.max_speed_rad_s * dt + chain.shaft.position_tolerance_rad
+        a = float(s["angle_rad"])
+        if abs(a - float(taken)) <= reach or abs(a - float(prev)) <= reach:
+            return True
+        mon.implausible += 1
+        self.event("implausible_sample", level="warning", node=mon.node_id, name=mon.name, angle_rad=a,
+                   last_rad=round(float(taken), 5))
+        return False
 
     # -- faults ------------------------------------------------------------------------------
     def fault(self, reason: str) -> None:
@@ -328,6 +354,7 @@ class Controller:
         if not done:
             return
         if late:
+            self.nodes_not_disabled = late
             self.event("nodes_not_disabled", level="warning", nodes=late)
         self.robot.stopped()  # type: ignore[attr-defined]
         self.event("stopped", q_deg=self.q_deg(), all_locked=self.all_locked())
@@ -342,6 +369,7 @@ class Controller:
 
     def _begin_stop(self, now_s: float) -> None:
         # nodes go back to PRE_OPERATIONAL and hold; no watchdog trips when the host leaves
+        self._abort_goals("stop requested")  # (a stop before the robot was ready: nothing ran)
         self.robot.stop()  # type: ignore[attr-defined]
         self.supervisor.start_disable(now_s)
 
@@ -374,6 +402,7 @@ class Controller:
                                    "is a guess", now_s)
                     if off or any(self.joints[(c.name, j)].state != "LOCKED" for j in g.joints):  # type: ignore[attr-defined]
                         self.commit_lock(c, g, now_s)  # (e.g. a fault struck before the release took hold)
+                    self.watch.verified.add(g.name)
                     continue
                 if tension < g.engage_tension_n:
                     self.doubt(c.name, g.joints, f"found free at start-up (tendon at {tension:.1f} N): it could have "
@@ -387,8 +416,9 @@ class Controller:
                                    "mid-move?): its angle is dead-reckoned", now_s)
                 self.event("locking_at_start", chain=c.name, group=g.name, tension_n=tension)
                 j = g.joints[0]
-                if (len(unlocked) == 1 and not g.is_multi_joint and tension < self.cfg.safety.free_tension_n
-                        and self.estimate.off_tooth_rad(c.name, j) > 1e-6):
+                others_hold = all(self.why_group_not_holding(c, o) is None for o in c.groups if o.name != g.name)
+                if (len(unlocked) == 1 and others_hold and not g.is_multi_joint
+                        and tension < self.cfg.safety.free_tension_n and self.estimate.off_tooth_rad(c.name, j) > 1e-6):
                     self._start_align(c, g, now_s)
                 else:
                     self.lock_group(c, g, now_s)
@@ -535,6 +565,13 @@ class Controller:
         """The chain's groups whose rings are meshed (any programmed tension; not slack)."""
         return {g.name for g in chain.groups if not self.tendons[g.name].slack}
 
+    def why_load_unchecked(self, chain: ChainConfig) -> str | None:
+        """Why a declared load on the chain cannot be checked now (it needs every joint's angle)."""
+        if chain.name not in self.declared_load:
+            return None
+        why = self.estimate.why_uncertain(chain.name, range(1, chain.n_joints + 1))
+        return None if why is None else f"chain {chain.name!r}: the declared load cannot be checked: {why}"
+
     def why_moves_refused(self, chain: ChainConfig, moves: list) -> str | None:
         """Why a plan may not run as programmed: every group but the moving one must hold."""
         return moves_hold_problem(chain, moves, self.programmed_tensions_or_slack())
@@ -545,7 +582,7 @@ class Controller:
         if why:
             return why
         t = self.tension(g)
-        if t < g.lock_tension_min_n:
+        if t < g.lock_tension_min_n - 2.0 * tension_tolerance_n(self.tendons[g.name]):  # (a lock settles within 1 %)
             return f"group {g.name!r} is not locked (tension {t:.1f} N < {g.lock_tension_min_n:g} N)"
         if self.watch.overloaded(g):
             # a tipping ring may be lifted clear of its teeth: releasing another joint would
@@ -598,6 +635,7 @@ class Controller:
 
     def commit_lock(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> dict[int, int]:
         """The group's joints are locked: their estimates snap to a tooth, and the step is committed."""
+        self.watch.verified.add(g.name)
         teeth: dict[int, int] = {}
         for j in g.joints:
             teeth[j] = self.estimate.snap(chain.name, j)

@@ -49,6 +49,7 @@ class JointMover:
     shaft_start_rad: float = 0.0
     shaft_target_rad: float = 0.0
     joint_start_rad: float = 0.0
+    turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
     done: bool = False
 
     @property
@@ -143,6 +144,7 @@ class JointMover:
         settled = self.shaft_move.done(now_s) and ctl.last_shaft_sent.get(chain.name) == self.shaft_target_rad
         if settled and abs(measured - self.shaft_target_rad) <= chain.shaft.position_tolerance_rad:
             group = self.group
+            self.turned_shaft_rad = measured
             ctl.lock_group(chain, group, now_s)
             self._enter("LOCK", now_s)
             ctl.event("joint_lock", chain=chain.name, joint=mv.joint, state="LOCKING")
@@ -150,7 +152,25 @@ class JointMover:
             ctl.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
+    def _dead_reckon(self) -> None:
+        """Until its ring meshes the joint is free: whatever turns it (a hand, a load) back-drives
+        the held motor, so the joint is still counted from the measured shaft angle."""
+        ctl, mv, chain = self.ctl, self.move, self.chain
+        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.joint_start_rad + (ctl.shaft_angle(chain)
+                                                                              - self.shaft_start_rad)
+
+    def _check_still_after_turn(self, now_s: float) -> None:
+        """The motor holds while the ring relocks: if it moved, something turned the joint then."""
+        if self.turned_shaft_rad is None:
+            return
+        moved = abs(self.ctl.shaft_angle(self.chain) - self.turned_shaft_rad)
+        if moved > self.chain.shaft.position_tolerance_rad:
+            self.ctl.doubt(self.move.chain, [self.move.joint],
+                           f"turned while its ring relocked (the shaft moved {math.degrees(moved):.1f}° after the "
+                           f"turn ended)", now_s)
+
     def _tick_lock(self, now_s: float) -> None:
+        self._dead_reckon()
         progress = self.ctl.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
         if progress in ("settling", "seating"):
             self._enter("VERIFY", now_s)
@@ -165,6 +185,7 @@ class JointMover:
         if progress != "locked":
             ctl.fault(f"joint {mv.joint}: {progress}")
             return
+        self._check_still_after_turn(now_s)
         teeth = ctl.commit_lock(chain, group, now_s)
         self.done = True
         if teeth[mv.joint] != mv.to_tooth:

@@ -63,6 +63,8 @@ class NodeMonitor:
     counter_gaps: int = 0
     stale_frames: int = 0  # repeats and late copies of status frames, dropped
     samples: int = 0  # status frames taken (fresh ones)
+    last_received: dict[str, Any] = field(default_factory=dict)  # the last status frame, even if refused
+    implausible: int = 0  # samples refused as a jump no motor makes
     identify: dict[str, int] | None = None  # the node's Identify: protocol, kind, DBC hash
     cleared_at_start: bool = False
     identify_asked_s: float = -math.inf

@@ -49,6 +49,7 @@ class _Watch:
     low: int = 0  # consecutive samples below the engage threshold
     high: int = 0  # consecutive samples above the maximum
     rising: int = 0  # consecutive samples with the rise beyond the deadband
+    falling: int = 0  # consecutive samples with the tension that far below what the position explains
     settled: int = 0  # consecutive samples back within half the deadband
     skip: int = 0  # consecutive samples with a lift of a tooth height or more
     tipping: bool = False
@@ -85,6 +86,7 @@ class TendonWatch:
                                           min(c.units[j - 1].tooth_height_mm for j in g.joints),
                                           cfg.safety.tendon_tracking_tolerance_mm + g.max_speed_mm_s * lag_s)
         self._band_n = cfg.safety.tipping_deadband_n
+        self.verified: set[str] = set()  # groups this controller has seen locked (committed, or found so)
         self._groups = [(c, g, self._w[g.name]) for c in cfg.chains for g in c.groups]
 
     def on_sample(self, g: TendonGroupConfig, tension_n: float, position_mm: float) -> None:
@@ -100,6 +102,7 @@ class TendonWatch:
             w.off_track = 0
         w.rise_n = tension_rise_n(g, tension_n, position_mm)
         w.rising = w.rising + 1 if w.rise_n > self._band_n else 0
+        w.falling = w.falling + 1 if w.rise_n < -self._band_n else 0
         w.settled = w.settled + 1 if w.rise_n <= self._band_n / 2 else 0
         lift = 2.0 * w.rise_n / k.leg_stiffness_n_per_mm  # model.stiffness.ring_lift_mm, on a float
         w.skip = w.skip + 1 if lift >= k.tooth_height_mm else 0
@@ -123,10 +126,12 @@ class TendonWatch:
         return self._w[g.name].tipping
 
     def _held(self, c: ChainConfig, g: TendonGroupConfig) -> bool:
-        """Locked, and held in POSITION mode: a tension rise is then a stretch, not a command."""
+        """Its rings are meant to be meshed (locked, not being released): then the tension its
+        position does not explain is a lifted ring, whatever the mode (a TENSION-mode node backs
+        off under a load, and the excess shows all the same)."""
         ctl = self.ctl
         drv = ctl.tendons[g.name]
-        return (drv.mode == Mode.POSITION and drv.ramp is None and not drv.slack
+        return (g.name in self.verified and not drv.slack and drv.ramp_kind != "release"
                 and all(ctl.joints[(c.name, j)].state == "LOCKED" for j in g.joints))  # type: ignore[attr-defined]
 
     def estimate(self, c: ChainConfig, g: TendonGroupConfig) -> dict:
@@ -142,14 +147,21 @@ class TendonWatch:
                 "tooth_height_mm": self.tooth_height_mm(g)}
 
     def observe(self, now_s: float) -> None:
-        """What the rise says, in every state (a fault holds the robot, the load goes on):
-        rings tipping, teeth that may have skipped (those joints become uncertain)."""
+        """What the tendons say, in every state (a fault holds the robot, the load goes on):
+        rings tipping, teeth that may have skipped, rings no longer pressed (those joints become
+        uncertain)."""
         ctl = self.ctl
         for c, g, w in self._groups:
             news = ((w.rising >= 2 and not w.tipping) or (w.skip >= 2 and not w.skipped)
-                    or (w.tipping and w.settled >= 2))
+                    or (w.tipping and w.settled >= 2) or w.low >= 2 or w.falling >= 2)
             if not news or not self._held(c, g):  # the common case: a few comparisons
                 continue
+            if w.low >= 2:  # below engage: its rings are not pressed together, its joints can turn
+                ctl.doubt(c.name, g.joints, f"tendon {g.name!r} fell below its engage tension "
+                          f"({w.tension_n:.1f} N < {g.engage_tension_n:g} N): its rings let go", now_s)
+            elif w.falling >= 2:  # the sensors disagree: a lifted ring would not show
+                ctl.doubt(c.name, g.joints, f"tendon {g.name!r} tension and position disagree "
+                          f"({-w.rise_n:.1f} N less than its position explains): a lifted ring cannot be told", now_s)
             if w.rising >= 2 and not w.tipping:
                 w.tipping = True
                 ctl.stats["overloads"] += 1
@@ -171,7 +183,7 @@ class TendonWatch:
         """The faults (while the robot runs): False when one latched."""
         ctl = self.ctl
         for c, g, w in self._groups:
-            if not (w.high >= 2 or w.off_track >= 2 or w.low >= 2 or w.tipping):
+            if not (w.high >= 2 or w.off_track >= 2 or w.low >= 2 or w.tipping or w.falling >= 2):
                 continue  # the common case: a few comparisons
             if w.high >= 2:
                 ctl.fault(f"chain {c.name!r} group {g.name!r}: tension {w.tension_n:.1f} N above "
@@ -190,6 +202,11 @@ class TendonWatch:
                 ctl.fault(f"chain {c.name!r} group {g.name!r}: lost tension while locked "
                           f"({w.tension_n:.1f} N < engage {g.engage_tension_n:g} N): tendon snapped? "
                           f"joints {list(g.joints)} may be free")
+                return False
+            if w.falling >= 2:
+                ctl.fault(f"chain {c.name!r} tendon {g.name!r}: it reads {w.tension_n:.1f} N, {-w.rise_n:.1f} N less "
+                          f"than its position ({w.position_mm:.2f} mm) explains: a load cell or position sensor is "
+                          f"off (calibration?), and a ring lifted by a load could not be seen")
                 return False
             mover = ctl.active_mover()
             if w.tipping and mover is not None and mover.move.chain == c.name:

@@ -186,7 +186,7 @@ class SimChain:
                 twist_try -= joint_delta
                 if driven in self.screws:
                     self.screw_turned_rad[driven] = self.screw_turned_rad.get(driven, 0.0) + joint_delta
-                if ambiguous:
+                if ambiguous and motor_delta != 0.0:  # the motor drove it (a load's twist is not a choice)
                     self.ambiguous_events.append((now_s, free_joints, driven))
         self.twist_rad = twist_try
         self.shaft.angle_rad += motor_delta

@@ -116,6 +116,12 @@ class DryRun:
                     self.doubt[goal.chain].pop(j, None)
             return StepPlan(goal.where, kind, goal.chain, uncertain_after=tuple(sorted(self.doubt[goal.chain])))
         if isinstance(goal, Locate):
+            chain = self.cfg.chain(goal.chain)
+            for j in sorted(self.doubt[goal.chain]):
+                g = chain.group_of_joint(j)
+                if self.tension[g.name] == SLACK:
+                    raise PlanError(f"chain {chain.name!r} joint {j} is not locked (group {g.name!r} is slack): a "
+                                    f"compliant joint is on no tooth to find")
             self.located.add(goal.chain)
             return StepPlan(goal.where, kind, goal.chain)
         assert isinstance(goal, Wait)
@@ -123,7 +129,15 @@ class DryRun:
             self._check_still(name)
         return StepPlan(goal.where, kind)
 
+    def _load_needs_known(self, chain_name: str) -> None:
+        """A declared load is checked in the configuration: every joint of the chain must be known."""
+        if chain_name in self.load:
+            why = self._why_uncertain(chain_name, range(1, self.cfg.chain(chain_name).n_joints + 1))
+            if why:
+                raise PlanError(f"chain {chain_name!r}: the declared load cannot be checked: {why}")
+
     def _check_still(self, chain_name: str) -> None:
+        self._load_needs_known(chain_name)
         chain = self.cfg.chain(chain_name)
         why = check_after(self.cfg, chain, self._q_rad(chain_name), dict(self.tension), self.load.get(chain_name))
         if why:
@@ -154,6 +168,7 @@ class DryRun:
         why = moves_hold_problem(chain, moves, self.tension)
         if why:
             raise PlanError(why)
+        self._load_needs_known(chain.name)
         holding = {g.name for g in chain.groups if self.tension[g.name] != SLACK}
         numeric = {k: (0.0 if v == SLACK else float(v)) for k, v in self.tension.items()}
         order, over = choose_order(chain, teeth, moves, numeric, holding, self.load.get(chain.name),
@@ -169,6 +184,7 @@ class DryRun:
 
     def _stiffness(self, kind: str, goal: SetStiffness) -> StepPlan:
         chain = self.cfg.chain(goal.chain)
+        self._load_needs_known(chain.name)
         try:
             targets = resolve_targets(self.cfg, goal, self._q_rad(chain.name), self.load.get(chain.name))
         except StiffnessError as e:

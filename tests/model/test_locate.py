@@ -239,7 +239,7 @@ def test_cli_many_and_none(capsys):
     (["--known-deg", "0", "x", "0", "0", "0"], "joint 2: 'x' is neither a number nor '?'"),
     (["--known-deg", "0", "35", "0", "0", "0"], "joint 2: 35 deg is not on a tooth"),
     (["--known-deg", "0", "inf", "0", "0", "0"], "joint 2: inf is not a finite angle"),
-    (["--tolerance-mm", "-1"], "--tolerance-mm: must be a finite number in [0"),
+    (["--tolerance-mm", "-1"], "--tolerance-mm: must be a finite number in (0"),
     (["--tolerance-mm", "nan"], "--tolerance-mm"),
     (["--max-listed", "-2"], "--max-listed"),
 ])

@@ -55,6 +55,12 @@ class LocateExecutor(Executor):
         known = np.array([q if est.known(chain.name, j) else np.nan
                           for j, q in enumerate(est.q_rad[chain.name], start=1)], float)
         self.unknown = [j for j in range(1, chain.n_joints + 1) if not est.known(chain.name, j)]
+        for j in self.unknown:
+            drv = ctl.tendons[chain.group_of_joint(j).name]
+            if drv.slack or ctl.joints[(chain.name, j)].state != "LOCKED":  # type: ignore[attr-defined]
+                self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
+                            f"{'is slack' if drv.slack else 'is moving'}): a compliant joint is on no tooth to find")
+                return
         res = locate_configurations(ctl.geometry(chain), np.asarray(g.tip_mm, float), g.tolerance_mm, known)
         self.matches = int(res.count)
         listed = [[round(math.degrees(x) % 360.0, 6) for x in q] for q in res.q_rad]

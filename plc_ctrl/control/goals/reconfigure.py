@@ -41,7 +41,7 @@ class JointMovesExecutor(Executor):
         except PlanError as e:
             self.refuse(str(e))
             return
-        why = ctl.why_moves_refused(self.chain, moves)
+        why = ctl.why_moves_refused(self.chain, moves) or ctl.why_load_unchecked(self.chain)
         if why:
             self.refuse(why)
             return

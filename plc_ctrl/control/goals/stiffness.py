@@ -96,6 +96,10 @@ class StiffnessExecutor(Executor):
         self.chain = chain
         q = np.array(ctl.estimate.q_rad[chain.name])
         load = ctl.declared_load.get(chain.name)
+        why = ctl.why_load_unchecked(chain)
+        if why:  # auto, and the check of the change, both need the configuration
+            self.refuse(why)
+            return
         try:
             self.targets = resolve_targets(ctl.cfg, g, q, load)
         except StiffnessError as e:
@@ -184,6 +188,15 @@ class StiffnessExecutor(Executor):
 
     def can_stop(self) -> bool:
         return not self.started  # once a tendon moves, the change is seen through
+
+    def on_fault(self, now_s: float) -> None:
+        """A fault mid-change: a group being relocked from slack was free until then (it is
+        uncertain already); one being re-tensioned may have dropped below its engage tension
+        under a load (the tendon watch says so if it did)."""
+        for name, how in getattr(self, "pending", {}).items():
+            if how == "lock":
+                self.ctl.doubt(self.chain.name, self.ctl.cfg.group(name).joints,
+                               f"fault while group {name!r} was relocking", now_s)
 
     def fields(self) -> dict:
         return {"chain": self.goal.chain, "tension_n": dict(getattr(self, "targets", {}))}
