@@ -1,14 +1,21 @@
-"""The CAN contract with the firmware: a codec on cantools over the checked-in ``plc.dbc``.
+"""The CAN contract with the firmware: a codec over the checked-in ``plc.dbc``.
 
 ``plc.dbc`` is the single source of frame layouts. Node-addressed messages carry the node id in
 the low 7 bits of the 11-bit identifier (frame id = base id + node id); the DBC lists each
 message at its base id.
+
+``encode`` and ``decode`` run the codec ``tools/gen_codec.py`` generated from the DBC
+(``_codec.py``: struct layouts, the same rounding, range checks and values as cantools, several
+times faster). cantools loads the DBC and stays the reference: the tests hold the generated codec
+to it, and when ``_codec.py`` was generated from another DBC (or is missing) encoding falls back to
+cantools with a warning, never to a stale layout.
 """
 
 from __future__ import annotations
 
 import enum
 import hashlib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,6 +143,7 @@ class Decoded:
 _db = cantools.database.load_file(str(DBC_PATH), strict=True)
 _by_name = {m.name: m for m in _db.messages}
 _by_base_id = {m.frame_id: m for m in _db.messages}
+_base_id_by_name = {m.name: m.frame_id for m in _db.messages}
 BROADCAST_IDS = frozenset({_by_name["EStop"].frame_id})
 
 ESTOP_ID = _by_name["EStop"].frame_id
@@ -188,14 +196,14 @@ def is_broadcast(name: str) -> bool:
 
 
 def frame_id(name: str, node_id: int = 0) -> int:
-    msg = _by_name[name]
-    if msg.frame_id in BROADCAST_IDS:
+    base = _base_id_by_name[name]
+    if base in BROADCAST_IDS:
         if node_id:
             raise ProtocolError(f"{name} is a broadcast frame; it takes no node id (got {node_id})")
-        return msg.frame_id
+        return base
     if not 1 <= node_id <= NODE_ID_MASK:
         raise ProtocolError(f"{name}: node id must be in [1, {NODE_ID_MASK}], got {node_id}")
-    return msg.frame_id | node_id
+    return base | node_id
 
 
 def split_id(can_id: int) -> tuple[str, int]:
@@ -210,7 +218,8 @@ def split_id(can_id: int) -> tuple[str, int]:
     return msg.name, node
 
 
-def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
+def _encode_cantools(name: str, node_id: int = 0, **signals: Any) -> Frame:
+    """``encode`` through cantools: the reference, and the fallback for a stale ``_codec.py``."""
     try:
         msg = _by_name[name]
     except KeyError:
@@ -218,12 +227,13 @@ def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
     can_id = frame_id(name, node_id)
     try:
         data = msg.encode(signals, scaling=True, strict=True)
-    except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as e:
+    except Exception as e:  # EncodeError, KeyError, TypeError, OverflowError, …: all mean "bad signals"
         raise ProtocolError(f"cannot encode {name} for node {node_id}: {e}") from None
     return Frame(can_id, bytes(data))
 
 
-def decode(frame: Frame) -> Decoded:
+def _check_frame(frame: Frame) -> tuple[str, int, Any]:
+    """(name, node id, cantools message) of a frame whose id and payload length are right."""
     if not 0 <= frame.can_id <= 0x7FF:
         raise ProtocolError(f"frame id 0x{frame.can_id:X} is not an 11-bit identifier")
     name, node = split_id(frame.can_id)
@@ -233,8 +243,86 @@ def decode(frame: Frame) -> Decoded:
             f"{name} from node {node} (id 0x{frame.can_id:03X}): payload is {len(frame.data)} bytes, "
             f"expected {msg.length}"
         )
+    return name, node, msg
+
+
+def _decode_cantools(frame: Frame) -> Decoded:
+    """``decode`` through cantools: the reference, and the fallback for a stale ``_codec.py``."""
+    name, node, msg = _check_frame(frame)
     try:
         signals = msg.decode(frame.data, decode_choices=False, scaling=True)
     except Exception as e:  # cantools raises several kinds on garbage; all mean "bad frame"
         raise ProtocolError(f"{name} from node {node}: cannot decode {frame.data.hex()}: {e}") from None
     return Decoded(name, node, signals)
+
+
+def _generated_codec_if_fresh(module: Any, want_hash: str) -> Any:
+    """``module`` if it was generated from the DBC whose hash is ``want_hash``, else None.
+
+    A stale codec would put another DBC's layout on the bus; cantools reads the DBC itself, so
+    falling back to it keeps every frame right (only slower) where refusing to import would stop
+    the robot, and the regenerator, for a file the tests already flag.
+    """
+    got = getattr(module, "DBC_HASH", None)
+    if got == want_hash:
+        return module
+    warnings.warn(f"firmware_protocol/_codec.py was generated from another plc.dbc (hash {got}, the DBC's is "
+                  f"{want_hash}): encoding through cantools; regenerate with python tools/gen_codec.py",
+                  RuntimeWarning, stacklevel=2)
+    return None
+
+
+def _load_generated_codec() -> Any:
+    try:
+        from firmware_protocol import _codec
+    except Exception as e:  # missing or broken: cantools still encodes every frame right
+        warnings.warn(f"firmware_protocol/_codec.py unusable ({type(e).__name__}: {e}): encoding through "
+                      "cantools; regenerate with python tools/gen_codec.py", RuntimeWarning, stacklevel=2)
+        return None
+    return _generated_codec_if_fresh(_codec, dbc_hash())
+
+
+_generated = _load_generated_codec()
+# name → (base id, broadcast?, signals dict → payload)
+_encoders: dict[str, tuple[int, bool, Any]] = {
+    m.name: (m.frame_id, m.frame_id in BROADCAST_IDS, _generated.MESSAGES[m.name][0]) for m in _db.messages
+} if _generated else {}
+# every valid frame id → (name, node id, payload length, payload → signals)
+_by_frame_id: dict[int, tuple[str, int, int, Any]] = {}
+if _generated:
+    for _m in _db.messages:
+        _unpack = _generated.MESSAGES[_m.name][1]
+        _nodes = [0] if _m.frame_id in BROADCAST_IDS else range(1, NODE_ID_MASK + 1)
+        _by_frame_id.update({_m.frame_id | n: (_m.name, n, _m.length, _unpack) for n in _nodes})
+
+
+def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
+    try:
+        base, broadcast, pack = _encoders[name]
+    except KeyError:
+        raise ProtocolError(f"unknown message {name!r}") from None
+    if not broadcast and 1 <= node_id <= NODE_ID_MASK:
+        can_id = base | node_id
+    else:
+        can_id = frame_id(name, node_id)  # a broadcast id, or the ProtocolError for a bad node id
+    try:
+        data = pack(signals)
+    except ValueError as e:
+        raise ProtocolError(f"cannot encode {name} for node {node_id}: {e}") from None
+    return Frame(can_id, data)
+
+
+def decode(frame: Frame) -> Decoded:
+    try:
+        name, node, length, unpack = _by_frame_id[frame.can_id]
+    except (KeyError, TypeError):
+        _check_frame(frame)  # raises the ProtocolError that says why
+        raise
+    data = frame.data
+    if len(data) != length:
+        _check_frame(frame)
+    return Decoded(name, node, unpack(data))
+
+
+if _generated is None:
+    encode, decode = _encode_cantools, _decode_cantools  # noqa: F811  (see _generated_codec_if_fresh)
