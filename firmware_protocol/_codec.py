@@ -43,6 +43,8 @@ def _out_of_range(name, value, minimum, maximum, to_raw, choices):
             raw = None
         if raw in choices.values():
             return raw
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ValueError(f"signal {name} = {value!r} is not a finite number")
     raise ValueError(f"signal {name} = {value!r} is outside [{minimum}, {maximum}]")
 
 

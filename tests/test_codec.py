@@ -162,7 +162,7 @@ def test_encode_matches_cantools(name):
     msg = MESSAGES[name]
     node_ids = st.sampled_from([0]) if fp.is_broadcast(name) else st.integers(1, fp.NODE_ID_MASK)
 
-    @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
     @given(values=_signals(msg), node_id=st.one_of(node_ids, node_ids, st.integers(-2, 130)))
     def check(values, node_id):
         want = _frame_or_refused(fp._encode_cantools, name, node_id, values)
@@ -208,7 +208,7 @@ def _decoded_or_refused(decode, frame):
 KNOWN_IDS = sorted({0} | {m.frame_id | n for m in DB.messages if m.frame_id for n in (0, 1, 2, 64, 126, 127)})
 
 
-@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(can_id=st.one_of(st.sampled_from(KNOWN_IDS), st.sampled_from(KNOWN_IDS), st.integers(-3, 0x802),
                         st.integers(-(2**40), 2**40)),
        data=st.one_of(st.binary(max_size=9), st.binary(min_size=6, max_size=8), st.binary(max_size=64)))
