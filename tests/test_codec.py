@@ -11,6 +11,7 @@ payloads of every length under random ids to the same values of the same types, 
 from __future__ import annotations
 
 import importlib.util
+import math
 import shutil
 import subprocess
 import sys
@@ -123,7 +124,8 @@ def _raw_range(sig) -> tuple[int, int]:
     return round((sig.minimum - c.offset) / c.scale), round((sig.maximum - c.offset) / c.scale)
 
 
-def _value(sig) -> st.SearchStrategy:
+def _valid_value(sig) -> st.SearchStrategy:
+    """Values cantools encodes: on and off the resolution grid, the range ends and a hair past them."""
     c = sig.conversion
     lo, hi, scale, off = sig.minimum, sig.maximum, c.scale, c.offset
     tol = abs(scale) * 1e-6
@@ -131,23 +133,43 @@ def _value(sig) -> st.SearchStrategy:
     raws = st.integers(raw_lo, raw_hi)
     on_grid = raws.map(lambda r: r * scale + off)
     fractions = st.sampled_from([0.5, -0.5, 0.4999999, 0.5000001, 0.25, -0.75, 1e-9])
-    off_grid = st.tuples(raws, fractions).map(lambda t: (t[0] + t[1]) * scale + off)
-    ends = st.sampled_from([lo, hi, float(lo), float(hi), lo - tol / 2, hi + tol / 2, lo - 2 * tol, hi + 2 * tol,
-                            lo - scale / 2, hi + scale / 2, lo - scale, hi + scale, 0, 0.0, -0.0])
+    off_grid = st.tuples(raws, fractions).map(lambda t: (t[0] + t[1]) * scale + off).filter(lambda v: lo <= v <= hi)
+    ends = st.sampled_from([lo, hi, float(lo), float(hi), lo - tol / 2, hi + tol / 2, np.float64(hi)])
+    return st.one_of(on_grid, off_grid, ends, st.floats(lo, hi), st.integers(math.ceil(lo), math.floor(hi)))
+
+
+def _any_value(sig) -> st.SearchStrategy:
+    """Just beyond the tolerance, off the range by the choice rule, non-finite, huge, ill-typed, choice names."""
+    c = sig.conversion
+    lo, hi, scale = sig.minimum, sig.maximum, c.scale
+    tol = abs(scale) * 1e-6
+    beyond = st.sampled_from([lo - 2 * tol, hi + 2 * tol, lo - scale / 2, hi + scale / 2, lo - scale, hi + scale,
+                              -0.3, -0.5, -0.6, -0.0, math.nan, math.inf, -math.inf, 10**30, -(10**30)])
     names = [str(v) for v in (c.choices or {}).values()]
-    odd = st.sampled_from([None, "x", "", True, False, np.float64(0.5), np.float64(hi), np.int64(1), Decimal(1),
-                           [1], 10**30, -(10**30), *names, *(n.lower() for n in names)])
-    return st.one_of(on_grid, off_grid, ends, st.floats(lo, hi), st.integers(int(lo) - 3, int(hi) + 3),
-                     st.floats(), st.integers(), odd)
+    odd = st.sampled_from([None, "x", "", True, False, np.float64(0.5), np.int64(1), np.float32(1), Decimal(1), [1],
+                           *names, *(n.lower() for n in names)])
+    return st.one_of(beyond, beyond, odd, st.integers(int(lo) - 3, int(hi) + 3), st.floats(), st.integers())
 
 
 def _signals(msg) -> st.SearchStrategy:
-    full = st.fixed_dictionaries({s.name: _value(s) for s in msg.signals})
-    wrong_set = st.tuples(full, st.sets(st.sampled_from([s.name for s in msg.signals])),
-                          st.dictionaries(st.sampled_from(["x", "Mode", "counter_", "tension"]), st.integers(0, 3),
-                                          max_size=2))
-    return st.one_of(full, full, full, wrong_set.map(
-        lambda t: {**{k: v for k, v in t[0].items() if k not in t[1]}, **t[2]}))
+    """Every signal valid, then a few replaced by anything; sometimes signals dropped or added."""
+    valid = st.fixed_dictionaries({s.name: _valid_value(s) for s in msg.signals})
+    anything = {s.name: _any_value(s) for s in msg.signals}
+    names = [s.name for s in msg.signals]
+
+    @st.composite
+    def signals(draw) -> dict:
+        values = draw(valid)
+        for name in draw(st.lists(st.sampled_from(names), max_size=3)):
+            values[name] = draw(anything[name])
+        if draw(st.integers(0, 5)) == 0:
+            for name in draw(st.sets(st.sampled_from(names), max_size=2)):
+                del values[name]
+            values.update(draw(st.dictionaries(st.sampled_from(["x", "Mode", "counter_", "tension"]),
+                                               st.integers(0, 3), max_size=2)))
+        return values
+
+    return signals()
 
 
 def _frame_or_refused(encode, name, node_id, values):
@@ -174,8 +196,24 @@ def test_encode_matches_cantools(name):
     check()
 
 
+@pytest.mark.parametrize("name", list(MESSAGES))
+def test_every_signal_at_and_around_its_range_ends_matches_cantools(name):
+    msg = MESSAGES[name]
+    node_id = 0 if fp.is_broadcast(name) else 9
+    base = {s.name: s.minimum for s in msg.signals}
+    for s in msg.signals:
+        lo, hi, scale = s.minimum, s.maximum, abs(s.conversion.scale)
+        tol = scale * 1e-6
+        around = [lo, hi, lo - tol / 2, hi + tol / 2, lo - 2 * tol, hi + 2 * tol, lo + scale * 0.5, hi - scale * 0.5,
+                  lo - scale * 0.5, hi + scale * 0.5, lo + scale * 0.4999, hi - scale * 0.5001, lo - 0.3, -0.5, -0.6]
+        for v in around:
+            values = {**base, s.name: v}
+            want = _frame_or_refused(fp._encode_cantools, name, node_id, values)
+            assert _frame_or_refused(fp.encode, name, node_id, values) == want, (s.name, v)
+
+
 def test_cantools_quirks_the_codec_copies():
-    """What a reader would not guess (each also found by the property test above)."""
+    """What a reader would not guess (the comparisons above hold the codec to each of them too)."""
     base = {"position_mm": 0.0, "mode": 0, "counter": 0, "tension_n": 0.0}
     for encode in (fp.encode, fp._encode_cantools):
         def raw(**kw):
