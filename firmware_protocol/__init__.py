@@ -13,6 +13,7 @@ cantools with a warning, never to a stale layout.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import hashlib
 import warnings
@@ -296,6 +297,34 @@ if _generated:
         _by_frame_id.update({_m.frame_id | n: (_m.name, n, _m.length, _unpack) for n in _nodes})
 
 
+def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Any, ...]:
+    if tuple(f.name for f in dataclasses.fields(cls)) != names:
+        raise RuntimeError(f"firmware_protocol: {cls.__name__}'s fields changed; update _new_frame/_new_decoded")
+    return tuple(getattr(cls, n).__set__ for n in names)
+
+
+# A frozen dataclass's __init__ sets each field through object.__setattr__, which costs as much as
+# the codec's own work; the hot path fills the slots directly (the same object, field for field).
+_new_object = object.__new__
+_set_can_id, _set_data = _slot_setters(Frame, ("can_id", "data"))
+_set_name, _set_node_id, _set_signals = _slot_setters(Decoded, ("name", "node_id", "signals"))
+
+
+def _new_frame(can_id: int, data: bytes) -> Frame:
+    frame = _new_object(Frame)
+    _set_can_id(frame, can_id)
+    _set_data(frame, data)
+    return frame
+
+
+def _new_decoded(name: str, node_id: int, signals: dict[str, Any]) -> Decoded:
+    decoded = _new_object(Decoded)
+    _set_name(decoded, name)
+    _set_node_id(decoded, node_id)
+    _set_signals(decoded, signals)
+    return decoded
+
+
 def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
     try:
         base, broadcast, pack = _encoders[name]
@@ -309,7 +338,7 @@ def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
         data = pack(signals)
     except ValueError as e:
         raise ProtocolError(f"cannot encode {name} for node {node_id}: {e}") from None
-    return Frame(can_id, data)
+    return _new_frame(can_id, data)
 
 
 def decode(frame: Frame) -> Decoded:
@@ -321,7 +350,7 @@ def decode(frame: Frame) -> Decoded:
     data = frame.data
     if len(data) != length:
         _check_frame(frame)
-    return Decoded(name, node, unpack(data))
+    return _new_decoded(name, node, unpack(data))
 
 
 if _generated is None:

@@ -198,7 +198,7 @@ def decode_shaft_setpoint(data):
     return {'angle_rad': r0 * 1e-05, 'mode': r1, 'counter': r2}
 
 
-# TendonStatus: not every signal is a whole 8/16/32/64-bit field, so int bit arithmetic
+_TENDON_STATUS = struct.Struct('<HBhHB')
 _TENDON_STATUS_SIGNALS = ('position_mm', 'velocity_mm_s', 'tension_n', 'counter')
 
 
@@ -237,21 +237,23 @@ def encode_tendon_status(signals):
         r3 = round(x3)
     else:
         r3 = _out_of_range('counter', x3, 0, 255, None, None)
-    return ((r0 & 0xFFFFFF) | (r1 & 0xFFFF) << 24 | r2 << 40 | r3 << 56).to_bytes(8, 'little')
+    g0 = (r0 & 0xFFFFFF)
+    return _TENDON_STATUS.pack(g0 & 0xFFFF, (g0 >> 16), r1, r2, r3)
 
 
 def decode_tendon_status(data):
     """TendonStatus: its 8-byte payload → the signals dict."""
-    v = int.from_bytes(data, 'little')
+    g0_0, g0_1, r1, r2, r3 = _TENDON_STATUS.unpack(data)
+    g0 = g0_0 | g0_1 << 16
     return {
-        'position_mm': (((v & 0xFFFFFF) ^ 0x800000) - 0x800000) * 0.001,
-        'velocity_mm_s': ((((v >> 24) & 0xFFFF) ^ 0x8000) - 0x8000) * 0.01,
-        'tension_n': ((v >> 40) & 0xFFFF) * 0.01,
-        'counter': ((v >> 56) & 0xFF),
+        'position_mm': ((g0 ^ 0x800000) - 0x800000) * 0.001,
+        'velocity_mm_s': r1 * 0.01,
+        'tension_n': r2 * 0.01,
+        'counter': r3,
     }
 
 
-# ShaftStatus: not every signal is a whole 8/16/32/64-bit field, so int bit arithmetic
+_SHAFT_STATUS = struct.Struct('<iHBB')
 _SHAFT_STATUS_SIGNALS = ('angle_rad', 'velocity_rad_s', 'torque_nmm', 'counter')
 
 
@@ -290,17 +292,19 @@ def encode_shaft_status(signals):
         r3 = round(x3)
     else:
         r3 = _out_of_range('counter', x3, 0, 255, None, None)
-    return ((r0 & 0xFFFFFFFF) | (r1 & 0xFFF) << 32 | (r2 & 0xFFF) << 44 | r3 << 56).to_bytes(8, 'little')
+    g1 = (r1 & 0xFFF) | (r2 & 0xFFF) << 12
+    return _SHAFT_STATUS.pack(r0, g1 & 0xFFFF, (g1 >> 16), r3)
 
 
 def decode_shaft_status(data):
     """ShaftStatus: its 8-byte payload → the signals dict."""
-    v = int.from_bytes(data, 'little')
+    r0, g1_0, g1_1, r3 = _SHAFT_STATUS.unpack(data)
+    g1 = g1_0 | g1_1 << 16
     return {
-        'angle_rad': (((v & 0xFFFFFFFF) ^ 0x80000000) - 0x80000000) * 1e-05,
-        'velocity_rad_s': ((((v >> 32) & 0xFFF) ^ 0x800) - 0x800) * 0.01,
-        'torque_nmm': ((((v >> 44) & 0xFFF) ^ 0x800) - 0x800),
-        'counter': ((v >> 56) & 0xFF),
+        'angle_rad': r0 * 1e-05,
+        'velocity_rad_s': (((g1 & 0xFFF) ^ 0x800) - 0x800) * 0.01,
+        'torque_nmm': (((g1 >> 12) ^ 0x800) - 0x800),
+        'counter': r3,
     }
 
 

@@ -275,3 +275,15 @@ def test_decoded_types_are_cantools_types():
         for s in m.signals:
             identity = s.conversion.scale == 1 and s.conversion.offset == 0
             assert type(d.signals[s.name]) is (int if identity else float), (m.name, s.name)
+
+
+def test_hot_path_objects_are_the_dataclasses_field_for_field():
+    f = fp.encode("ShaftStatus", 4, angle_rad=-1.5, velocity_rad_s=0.25, torque_nmm=-7, counter=3)
+    ref = fp._encode_cantools("ShaftStatus", 4, angle_rad=-1.5, velocity_rad_s=0.25, torque_nmm=-7, counter=3)
+    assert type(f) is fp.Frame and f == ref and hash(f) == hash(ref) and repr(f) == repr(ref)
+    d, ref_d = fp.decode(f), fp._decode_cantools(f)
+    assert type(d) is fp.Decoded and d == ref_d and repr(d) == repr(ref_d)
+    with pytest.raises(AttributeError):
+        d.node_id = 5  # still frozen
+    with pytest.raises(RuntimeError, match="Frame's fields changed"):
+        fp._slot_setters(fp.Frame, ("can_id",))

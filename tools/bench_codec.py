@@ -4,9 +4,10 @@
 Both run in the same process on the same values, interleaved round by round so machine load hits
 them alike: ``fp._encode_cantools``/``fp._decode_cantools`` (cantools' strict encode and scaled
 decode, what ``firmware_protocol`` used before ``_codec.py``) against ``fp.encode``/``fp.decode``
-(the generated codec). Figures are the median over rounds of µs per call, the whole public call
-(frame id, checks, ``Frame``/``Decoded``) included. ``same_frames`` says whether both gave the
-same bytes and values.
+(the generated codec). Figures are µs per call, the whole public call (frame id, checks,
+``Frame``/``Decoded``) included: ``encode_us``/``decode_us`` the fastest round (the one machine
+load disturbed least), ``*_median_us`` the median round. ``same_frames`` says whether both gave
+the same bytes and values.
 
     python tools/bench_codec.py [--calls N] [--rounds R]
 """
@@ -64,15 +65,16 @@ def bench_message(msg, calls: int, rounds: int) -> dict:
             ts.append(per_call_us(impls[op][impl], calls))
     out: dict = {"message": name, "same_frames": same}
     for op in impls:
-        old, new = (statistics.median(times[(op, i)]) for i in ("cantools", "generated"))
-        out[f"{op}_us"] = {"cantools": round(old, 2), "generated": round(new, 2), "speedup": round(old / new, 1)}
+        for key, pick in ((f"{op}_us", min), (f"{op}_median_us", statistics.median)):
+            old, new = (pick(times[(op, i)]) for i in ("cantools", "generated"))
+            out[key] = {"cantools": round(old, 2), "generated": round(new, 2), "speedup": round(old / new, 1)}
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--calls", type=int, default=1000, help="calls per timing (default 1000)")
-    ap.add_argument("--rounds", type=int, default=7, help="interleaved timings per figure (default 7)")
+    ap.add_argument("--calls", type=int, default=500, help="calls per timing (default 500)")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved timings per figure (default 15)")
     args = ap.parse_args(argv)
     results = [bench_message(m, args.calls, args.rounds) for m in fp._db.messages]
     print(json.dumps({"bench": "codec", "cantools_version": cantools.__version__,

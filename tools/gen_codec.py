@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Regenerate ``firmware_protocol/_codec.py`` from ``firmware_protocol/plc.dbc``.
 
-The generated module encodes and decodes every message with precompiled ``struct`` layouts (or
-plain int bit arithmetic where a signal is not a whole 8/16/32/64-bit field) and does exactly what
-cantools' strict encode and scaled decode do (``Message.encode(..., scaling=True, strict=True)``,
-``Message.decode(..., decode_choices=False, scaling=True)``), which ``tests/test_codec.py`` holds
-it to:
+The generated module encodes and decodes every message with a precompiled ``struct`` layout: a
+signal that is a whole byte-aligned 8/16/32/64-bit field is a struct field; other signals (a
+24-bit field, two 12-bit fields sharing a byte) travel as unsigned pieces covering their bytes,
+joined and split with int bit arithmetic. It does exactly what cantools' strict encode and scaled
+decode do (``Message.encode(..., scaling=True, strict=True)``, ``Message.decode(...,
+decode_choices=False, scaling=True)``), which ``tests/test_codec.py`` holds it to:
 
 - encode: raw = ``round((value - offset) / scale)`` (Python's ``round``: halves go to the even
   integer) or ``round(value)`` for a signal of scale 1 and offset 0; the value must lie in the
@@ -24,6 +25,7 @@ DBC it came from; ``firmware_protocol`` does not use a file whose hash is not th
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,16 +139,54 @@ def plan_message(msg) -> list[SignalPlan]:
     return plans
 
 
-def struct_format(plans: list[SignalPlan], n_bytes: int) -> str | None:
-    """A ``struct`` format for the payload when every signal is a whole byte-aligned field."""
-    fmt, pos = "<", 0
-    for p in plans:
-        code = STRUCT_CODES.get((p.length, p.signed))
-        if code is None or p.start % 8:
+@dataclass(frozen=True)
+class Group:
+    """Signals sharing bytes ``first_byte .. first_byte + n_bytes - 1``; one signal if it owns them."""
+
+    first_byte: int
+    n_bytes: int
+    plans: tuple[SignalPlan, ...]
+
+    @property
+    def direct_code(self) -> str | None:
+        """The struct code that is the signal itself: one whole byte-aligned 8/16/32/64-bit signal."""
+        (p, *rest) = self.plans
+        if rest or p.length != 8 * self.n_bytes:
             return None
-        fmt += "x" * ((p.start - pos) // 8) + code
-        pos = p.start + p.length
-    return fmt + "x" * (n_bytes - pos // 8)
+        return STRUCT_CODES.get((p.length, p.signed))
+
+    @property
+    def pieces(self) -> list[tuple[int, str]]:
+        """(bit offset in the group, unsigned struct code) covering the group's bytes, low first."""
+        out, pos = [], 0
+        while pos < self.n_bytes:
+            size = next(n for n in (8, 4, 2, 1) if pos + n <= self.n_bytes)
+            out.append((8 * pos, STRUCT_CODES[(8 * size, False)]))
+            pos += size
+        return out
+
+
+def byte_groups(plans_by_start: list[SignalPlan]) -> list[Group]:
+    groups: list[list[SignalPlan]] = []
+    for p in plans_by_start:
+        if groups and p.start // 8 <= (groups[-1][-1].start + groups[-1][-1].length - 1) // 8:
+            groups[-1].append(p)
+        else:
+            groups.append([p])
+    out = []
+    for g in groups:
+        first, last = g[0].start // 8, (g[-1].start + g[-1].length - 1) // 8
+        out.append(Group(first, last - first + 1, tuple(g)))
+    return out
+
+
+def struct_format(groups: list[Group], n_bytes: int) -> str:
+    fmt, pos = "<", 0
+    for g in groups:
+        fmt += "x" * (g.first_byte - pos)
+        fmt += g.direct_code or "".join(code for _, code in g.pieces)
+        pos = g.first_byte + g.n_bytes
+    return fmt + "x" * (n_bytes - pos)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -227,43 +267,72 @@ def _encode_signal(p: SignalPlan, i: int, const: str) -> list[str]:
     return lines
 
 
-def _pack_expr(plans: list[SignalPlan], n_bytes: int, const: str, fmt: str | None) -> str:
-    """``plans`` in the DBC's order (they name r0, r1, …); the payload is laid out by start bit."""
-    index = {p.name: i for i, p in enumerate(plans)}
-    by_start = sorted(plans, key=lambda p: p.start)
-    if fmt is not None:
-        return f"_{const}.pack({', '.join(f'r{index[p.name]}' for p in by_start)})"
+def _mask(bits: int) -> str:
+    return f"0x{(1 << bits) - 1:X}"
+
+
+def _group_value_expr(g: Group, raw: dict[str, str]) -> str:
+    """The group's bytes as one unsigned int, from the raws of its signals."""
     terms = []
-    for p in by_start:
-        r = f"r{index[p.name]}"
-        term = f"({r} & 0x{(1 << p.length) - 1:X})" if p.signed else r
-        terms.append(f"{term} << {p.start}" if p.start else term)
-    value = " | ".join(terms) if terms else "0"
-    return f"({value}).to_bytes({n_bytes}, 'little')"
+    for p in g.plans:
+        term = f"({raw[p.name]} & {_mask(p.length)})" if p.signed else raw[p.name]
+        offset = p.start - 8 * g.first_byte
+        terms.append(f"{term} << {offset}" if offset else term)
+    return " | ".join(terms)
 
 
-def _field_expr(p: SignalPlan) -> str:
-    shifted = f"(v >> {p.start})" if p.start else "v"
-    field = f"({shifted} & 0x{(1 << p.length) - 1:X})"
-    if p.signed:
-        sign = 1 << (p.length - 1)
-        field = f"(({field} ^ 0x{sign:X}) - 0x{sign:X})"
-    return field
+def _pack_args(groups: list[Group], raw: dict[str, str]) -> tuple[list[str], list[str]]:
+    """(lines computing group values, the struct pack arguments in payload order)."""
+    lines, args = [], []
+    for k, g in enumerate(groups):
+        if g.direct_code:
+            args.append(raw[g.plans[0].name])
+            continue
+        lines.append(f"    g{k} = {_group_value_expr(g, raw)}")
+        pieces = g.pieces
+        for j, (offset, code) in enumerate(pieces):
+            shifted = f"(g{k} >> {offset})" if offset else f"g{k}"
+            top = j == len(pieces) - 1  # the group value has no bits above its last piece
+            args.append(shifted if top else f"{shifted} & {_mask(8 * struct.calcsize(code))}")
+    return lines, args
+
+
+def _unpack_targets(groups: list[Group], raw: dict[str, str]) -> tuple[list[str], list[str], dict[str, str]]:
+    """(struct unpack targets, lines joining pieces into group values, signal name → raw expr)."""
+    targets, lines, exprs = [], [], {}
+    for k, g in enumerate(groups):
+        if g.direct_code:
+            targets.append(raw[g.plans[0].name])
+            exprs[g.plans[0].name] = raw[g.plans[0].name]
+            continue
+        names = [f"g{k}_{j}" for j in range(len(g.pieces))]
+        targets += names
+        if len(names) == 1:
+            lines.append(f"    g{k} = {names[0]}")
+        else:
+            lines.append("    g{} = {}".format(k, " | ".join(
+                f"{n} << {offset}" if offset else n for n, (offset, _) in zip(names, g.pieces))))
+        for p in g.plans:
+            offset = p.start - 8 * g.first_byte
+            field = f"(g{k} >> {offset})" if offset else f"g{k}"
+            if offset + p.length < 8 * g.n_bytes:
+                field = f"({field} & {_mask(p.length)})"
+            if p.signed:
+                sign = f"0x{1 << (p.length - 1):X}"
+                field = f"(({field} ^ {sign}) - {sign})"
+            exprs[p.name] = field
+    return targets, lines, exprs
 
 
 def render_message(msg) -> str:
     plans_by_start = plan_message(msg)
     plans = sorted(plans_by_start, key=lambda p: [s.name for s in msg.signals].index(p.name))
+    raw = {p.name: f"r{i}" for i, p in enumerate(plans)}
+    groups = byte_groups(plans_by_start)
     snake = camel_to_snake_case(msg.name)
     const = snake.upper()
-    fmt = struct_format(plans_by_start, msg.length)
     names = tuple(p.name for p in plans)
-    out = []
-    if fmt is not None:
-        out.append(f"_{const} = struct.Struct({fmt!r})")
-    else:
-        out.append(f"# {msg.name}: not every signal is a whole 8/16/32/64-bit field, so int bit arithmetic")
-    out.append(f"_{const}_SIGNALS = {names!r}")
+    out = [f"_{const} = struct.Struct({struct_format(groups, msg.length)!r})", f"_{const}_SIGNALS = {names!r}"]
     for p in plans:
         if p.choices:
             out.append(f"_{const}_{p.name.upper()}_CHOICES = {p.choices!r}")
@@ -276,18 +345,14 @@ def render_message(msg) -> str:
     out += ["    except KeyError:", f"        raise _signal_set({msg.name!r}, _{const}_SIGNALS, signals) from None"]
     for i, p in enumerate(plans):
         out += _encode_signal(p, i, f"_{const}")
-    out.append(f"    return {_pack_expr(plans, msg.length, const, fmt)}")
+    group_lines, args = _pack_args(groups, raw)
+    out += group_lines + [f"    return _{const}.pack({', '.join(args)})"]
 
     out += ["", "", f"def decode_{snake}(data):", f'    """{msg.name}: its {msg.length}-byte payload → the signals dict."""']
-    if fmt is not None:
-        by_start = [plans.index(p) for p in plans_by_start]
-        targets = ", ".join(f"r{i}" for i in by_start)
-        out.append(f"    {targets}{',' if len(plans) == 1 else ''} = _{const}.unpack(data)")
-        values = {p.name: p.scaled_expr(f"r{i}") for i, p in enumerate(plans)}
-    else:
-        out.append("    v = int.from_bytes(data, 'little')")
-        values = {p.name: p.scaled_expr(_field_expr(p)) for p in plans}
-    items = [f"{n!r}: {e}" for n, e in values.items()]
+    targets, group_lines, exprs = _unpack_targets(groups, raw)
+    out.append(f"    {', '.join(targets)}{',' if len(targets) == 1 else ''} = _{const}.unpack(data)")
+    out += group_lines
+    items = [f"{p.name!r}: {p.scaled_expr(exprs[p.name])}" for p in plans]
     one_line = f"    return {{{', '.join(items)}}}"
     if len(one_line) <= 110:
         out.append(one_line)
