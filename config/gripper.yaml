@@ -1,6 +1,9 @@
 # Two-finger gripper: chains left/right, three units per finger, a tendon per joint,
-# one shaft per finger. Soft grasp: all joints free; firm grasp: all locked;
-# fingertip rotation: free only the last unit.
+# one shaft per finger. The fingers stand 160 mm apart on the palm (x = -80 and +80 mm), facing
+# each other: at all joints 0 deg each curls a quarter turn toward the other, the fingertips
+# (10 mm tools) pointing at each other 25 mm apart; turning joint 1 opens a finger. Soft grasp:
+# low tension, the rings tip on contact; firm grasp: high tension; fingertip rotation: free only
+# the last unit.
 name: gripper
 control_rate_hz: 250
 bus:
@@ -25,6 +28,7 @@ chains:
     unit_defaults: &unit {length_mm: 30, beta_deg: 30, teeth: 10}
     units: [{}, {}, {}]
     tool_mm: [0, 0, 10]
+    base: {position_mm: [-80, 0, 0], rpy_deg: [0, 0, 0]}
     shaft: &shaft {node_id: 17, max_speed_deg_s: 180, max_accel_deg_s2: 720, max_jerk_deg_s3: 7200,
                    torque_limit_nmm: 150}
     tendon_groups:
@@ -38,6 +42,7 @@ chains:
     unit_defaults: *unit
     units: [{}, {}, {}]
     tool_mm: [0, 0, 10]
+    base: {position_mm: [80, 0, 0], rpy_deg: [0, 0, 180]}  # turned to face the left finger
     shaft: {<<: *shaft, node_id: 18}
     tendon_groups:
       - {<<: *tendon, name: right_j1, joints: [1], node_id: 4}

@@ -124,6 +124,8 @@ class ChainConfig:
     shaft: ShaftConfig
     groups: tuple[TendonGroupConfig, ...]
     initial_q_rad: tuple[float, ...]
+    base_position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the chain's base in the robot frame
+    base_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw (Rz·Ry·Rx)
 
     @property
     def n_joints(self) -> int:
@@ -146,6 +148,7 @@ class ChainConfig:
     def geometry(self):
         """The chain as the pure model layer sees it (plc_ctrl.model.ChainGeometry)."""
         from plc_ctrl.model import ChainGeometry
+        from plc_ctrl.model.kinematics import rpy_matrix
 
         u0 = self.units[0]
         return ChainGeometry(
@@ -162,6 +165,8 @@ class ChainConfig:
             joint_groups=tuple(tuple(j - 1 for j in g.joints) for g in self.groups),
             lock_tension_n=np.array([self.group_of_joint(j).locked_tension_n for j in range(1, self.n_joints + 1)]),
             max_tension_n=np.array([self.group_of_joint(j).max_tension_n for j in range(1, self.n_joints + 1)]),
+            base_rotation=rpy_matrix(*self.base_rpy_rad),
+            base_position_mm=np.array(self.base_position_mm, dtype=float),
         )
 
 
@@ -393,6 +398,14 @@ def _read_chain(r: Reader) -> ChainConfig:
                    f"got {', '.join(_fmt(v) for v in values)}", "units")
     n = len(units)
     tool = r.vec3("tool_mm", [0.0, 0.0, 0.0], bound=MAX_TOOL_MM)
+    base_p, base_rpy = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    if r.has("base"):
+        br = r.child("base")
+        base_p = br.vec3("position_mm", [0.0, 0.0, 0.0], bound=MAX_TOOL_MM)
+        base_rpy = tuple(math.radians(a) for a in br.vec3("rpy_deg", [0.0, 0.0, 0.0], bound=360.0))
+        br.finish()
+    else:
+        r.used.add("base")
     shaft = _read_shaft(r.child("shaft"))
     groups_raw = r.sequence("tendon_groups")
     groups = [_read_group(r.item("tendon_groups", i, g), name, n) for i, g in enumerate(groups_raw)]
@@ -432,6 +445,8 @@ def _read_chain(r: Reader) -> ChainConfig:
         shaft=shaft,
         groups=tuple(groups),
         initial_q_rad=tuple(math.radians(q) for q in q0),
+        base_position_mm=base_p,
+        base_rpy_rad=base_rpy,  # type: ignore[arg-type]
     )
 
 

@@ -223,7 +223,7 @@ def _common(p):
 # --------------------------------------------------------------------------- handlers
 def _fk(args, geom):
     q = _angles(args.q_deg, geom, "--q-deg")
-    R, p = geom.fk(q)
+    R, p = geom.robot_fk(q)  # the robot frame: the chain's base pose from the config
     payload = {"position_mm": _round(p), "rotation": _round(R), "chain": geom.name,
                "q_deg": _deg_out(q)}
     _emit(args, payload, f"{geom.name}: tip at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm")
@@ -266,12 +266,14 @@ def _ik(args, geom):
             ws, _ = load_or_build_workspace(geom, args.cache, angle_sets=sets)
         else:
             ws = build_workspace(geom, angle_sets=sets)
-    r = solve_ik_batch(geom, targets, ref, method=args.method, cost=args.cost, direction=direction,
+    # targets and directions are in the robot frame; the model works in the chain's frame
+    chain_dir = None if direction is None else geom.vector_to_chain(direction)
+    r = solve_ik_batch(geom, geom.to_chain_mm(targets), ref, method=args.method, cost=args.cost, direction=chain_dir,
                        workspace=ws, stiffness_model=args.model)
     reach_mm, reach_from = _reach_tolerance(ws)
     results = []
     for i in range(len(r)):
-        results.append({"q_deg": _deg_out(r.q_rad[i]), "position_mm": _round(r.position_mm[i]),
+        results.append({"q_deg": _deg_out(r.q_rad[i]), "position_mm": _round(geom.to_robot_mm(r.position_mm[i])),
                         "error_mm": float(np.round(r.error_mm[i], 9)), "method": r.method,
                         "solutions": int(r.solutions[i]), "reachable": bool(r.error_mm[i] <= reach_mm),
                         "cost": args.cost, "chain": geom.name})
@@ -400,7 +402,7 @@ def _locate(args, geom):
     if not 0 <= args.max_listed <= MAX_LISTED:
         raise CliError(f"--max-listed: must be in [0, {MAX_LISTED}], got {args.max_listed}")
     known = _known_deg(args.known_deg, geom)
-    r = locate_configurations(geom, tip, tol, known, max_listed=args.max_listed)
+    r = locate_configurations(geom, geom.to_chain_mm(tip), tol, known, max_listed=args.max_listed)  # robot frame in
     payload = {"matches": r.count, "exact_count": r.exact_count}
     unique = r.count == 1 and r.exact_count
     if unique:
@@ -409,7 +411,8 @@ def _locate(args, geom):
         "configurations": [{"q_deg": _deg_out(q), "error_mm": float(np.round(e, 9))}
                            for q, e in zip(r.q_rad, r.error_mm)],
         "listed": len(r.q_rad), "truncated": r.truncated,
-        "best_error_mm": float(np.round(r.best_error_mm, 9)), "nearest_tip_mm": _round(r.nearest_tip_mm),
+        "best_error_mm": float(np.round(r.best_error_mm, 9)),
+        "nearest_tip_mm": _round(geom.to_robot_mm(r.nearest_tip_mm)),
         "nearest_q_deg": _deg_out(r.nearest_q_rad), "method": r.method, "complete": r.complete,
         "candidates": r.candidates, "unknown_joints": [j + 1 for j in r.unknown_joints],
         "tolerance_mm": tol, "chain": geom.name,
@@ -420,7 +423,7 @@ def _locate(args, geom):
         human = f"{geom.name}: one configuration {within}: q = [{q_txt}] deg, error {r.best_error_mm:.3f} mm"
     elif r.count == 0 and r.complete:
         human = (f"{geom.name}: no configuration {within}; the nearest tip is {r.best_error_mm:.3f} mm away "
-                 f"at ({r.nearest_tip_mm[0]:.3f}, {r.nearest_tip_mm[1]:.3f}, {r.nearest_tip_mm[2]:.3f})")
+                 "at ({:.3f}, {:.3f}, {:.3f})".format(*geom.to_robot_mm(r.nearest_tip_mm)))
     else:
         at_least = "" if r.exact_count else "at least "
         human = (f"{geom.name}: {at_least}{r.count} configurations {within} (best error "

@@ -165,8 +165,6 @@ class Session:
 
     # -- results -----------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        from plc_ctrl.model.kinematics import chain_fk
-
         c = self.controller
         est = c.q_deg()
         uncertain, reasons = c.estimate.uncertain_report()
@@ -207,8 +205,7 @@ class Session:
         if self.fault_bus is not None:
             out["injected"] = dict(self.fault_bus.stats)
         for chain in self.cfg.chains:
-            _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
-                            [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
+            _, p = c.geometry(chain).robot_fk(np.radians(est[chain.name]))  # in the robot frame
             out["tip_mm"][chain.name] = [round(float(x), 4) for x in p]
         if len(self.cfg.chains) == 1:  # one chain: plain lists, as the CLI shapes promise
             name = self.cfg.chains[0].name

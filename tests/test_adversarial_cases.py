@@ -131,14 +131,30 @@ def test_check_task_dry_runs_from_a_state_dirs_journal(capsys, tmp_path):
     assert "joint 2 will be uncertain (restart: the journal shows a move" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("sig, delay_s", [("SIGINT", 0.2), ("SIGUSR1", 0.3), ("SIGTERM", 0.05)])
-def test_a_signal_during_start_up_does_not_kill_plcd(sig, delay_s):
+def _catches(pid: int, signum: int) -> bool:
+    """Whether the process has a handler installed for the signal (its SigCgt mask)."""
+    try:
+        status = open(f"/proc/{pid}/status").read()
+    except OSError:
+        return False
+    mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), 16)
+    return bool(mask >> (signum - 1) & 1)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGUSR1", "SIGTERM"])
+def test_a_signal_during_start_up_does_not_kill_plcd(sig):
+    """The signal is sent the moment plcd's handler exists — while it still imports its modules
+    (that takes a good fraction of a second; no process can catch a signal before its first line)."""
     import signal as signal_mod
 
     p = subprocess.Popen([sys.executable, "-m", "plc_ctrl", "--config", str(config_path("five_unit_arm.yaml")),
                           "--sim", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True)
-    time.sleep(delay_s)
-    p.send_signal(getattr(signal_mod, sig))
+    signum = getattr(signal_mod, sig)
+    deadline = time.monotonic() + 20.0
+    # (SIGINT is caught by Python itself from the start; SIGUSR1 only once plcd's handlers are in)
+    while not _catches(p.pid, signal_mod.SIGUSR1) and time.monotonic() < deadline:
+        time.sleep(0.002)
+    p.send_signal(signum)
     if sig == "SIGUSR1":  # a clear with nothing to clear: ignored; then a stop
         time.sleep(1.5)
         p.send_signal(signal_mod.SIGTERM)

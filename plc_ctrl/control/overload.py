@@ -255,7 +255,7 @@ def _margin(chain: ChainConfig, q_rad: np.ndarray, tensions_n: dict[str, float],
             safety_factor: float) -> tuple[np.ndarray, np.ndarray, float]:
     """(safety factor × opening moment, per-joint tension) over configurations (..., n)."""
     geometry = _geometry(chain)
-    moment, _ = load_moments_nmm(geometry, q_rad, load.force_n, load.unit, load.offset_mm)
+    moment, _ = load_moments_nmm(geometry, q_rad, geometry.vector_to_chain(load.force_n), load.unit, load.offset_mm)
     return safety_factor * moment, _per_joint(chain, tensions_n), geometry.fulcrum_mm
 
 
@@ -297,7 +297,8 @@ def required_tensions_n(chain: ChainConfig, q_rad, groups: list[TendonGroupConfi
     if load is None:
         return {g.name: 0.0 for g in groups}
     geometry = _geometry(chain)
-    moment, _ = load_moments_nmm(geometry, np.asarray(q_rad, float), load.force_n, load.unit, load.offset_mm)
+    moment, _ = load_moments_nmm(geometry, np.asarray(q_rad, float), geometry.vector_to_chain(load.force_n), load.unit,
+                                 load.offset_mm)
     need = safety_factor * moment / (2.0 * geometry.fulcrum_mm)
     return {g.name: float(max(need[j - 1] for j in g.joints)) for g in groups}
 

@@ -25,6 +25,7 @@ import numpy as np
 
 __all__ = [
     "ChainGeometry",
+    "rpy_matrix",
     "rot_z",
     "rot_y",
     "unit_exit_offset_mm",
@@ -40,6 +41,16 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- helpers
+def rpy_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Rotation from roll, pitch, yaw (about x, y, z of the fixed frame, in that order): Rz·Ry·Rx."""
+    return rot_z(yaw_rad) @ rot_y(pitch_rad) @ _rot_x(roll_rad)
+
+
+def _rot_x(a_rad: float) -> np.ndarray:
+    c, s = math.cos(a_rad), math.sin(a_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
 def wrap_angle_rad(a):
     """Wrap angles to [-pi, pi)."""
     a = np.asarray(a, dtype=float)
@@ -266,6 +277,10 @@ class ChainGeometry:
     second_moment: str = "polar"
     joint_groups: tuple = ()
     lock_tension_n: np.ndarray | float = 50.0
+    # where the chain's base sits in the robot frame: p_robot = base_rotation @ p_chain + base_position_mm.
+    # Every model function works in the chain's own frame; these convert at the edges.
+    base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    base_position_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
     max_tension_n: np.ndarray | float = math.inf
 
     def __post_init__(self):
@@ -303,6 +318,14 @@ class ChainGeometry:
         if T.shape != (n,) or np.any(T < 0):
             raise ValueError(f"{self.name}: lock_tension_n must be >= 0, scalar or {n} values")
         object.__setattr__(self, "lock_tension_n", _ro(T))
+        Rb = np.asarray(self.base_rotation, dtype=float)
+        pb = np.asarray(self.base_position_mm, dtype=float).reshape(-1)
+        if Rb.shape != (3, 3) or not np.allclose(Rb @ Rb.T, np.eye(3), atol=1e-9) or np.linalg.det(Rb) < 0:
+            raise ValueError(f"{self.name}: base_rotation must be a 3x3 rotation matrix")
+        if pb.shape != (3,):
+            raise ValueError(f"{self.name}: base_position_mm must have 3 values")
+        object.__setattr__(self, "base_rotation", _ro(Rb))
+        object.__setattr__(self, "base_position_mm", _ro(pb))
         Tmax = np.asarray(self.max_tension_n, dtype=float)
         Tmax = np.full(n, float(Tmax)) if Tmax.ndim == 0 else Tmax
         if Tmax.shape != (n,) or np.any(np.isnan(Tmax)) or np.any(Tmax <= 0):
@@ -345,6 +368,24 @@ class ChainGeometry:
 
     def tooth_angles_rad(self) -> np.ndarray:
         return tooth_angles_rad(self.teeth)
+
+    # ---- the robot frame (the chain's base pose)
+    def to_robot_mm(self, p_chain_mm):
+        """Points (..., 3) in the chain's frame → the robot frame."""
+        return np.asarray(p_chain_mm, float) @ self.base_rotation.T + self.base_position_mm
+
+    def to_chain_mm(self, p_robot_mm):
+        """Points (..., 3) in the robot frame → the chain's frame."""
+        return (np.asarray(p_robot_mm, float) - self.base_position_mm) @ self.base_rotation
+
+    def vector_to_chain(self, v_robot):
+        """Directions or forces (..., 3) in the robot frame → the chain's frame."""
+        return np.asarray(v_robot, float) @ self.base_rotation
+
+    def robot_fk(self, q_rad, tool: bool = True):
+        """Forward kinematics in the robot frame: ``(R, p)`` of the tool (or the end frame)."""
+        R, p = self.fk(q_rad, tool)
+        return self.base_rotation @ R, self.to_robot_mm(p)
 
     def fk(self, q_rad, tool: bool = True):
         return chain_fk(q_rad, self.length_mm, self.beta_rad, self.tool_mm if tool else None)

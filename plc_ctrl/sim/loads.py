@@ -81,7 +81,8 @@ def joint_loads(geometry, q_rad: np.ndarray, engaged: np.ndarray, tension_n: np.
         if s == 0.0:
             continue
         active = True
-        opening_nmm, axial_nmm = load_moments_nmm(geometry, q_rad, s * np.asarray(ld.force_n, float), ld.unit,
+        force = geometry.vector_to_chain(s * np.asarray(ld.force_n, float))  # loads are given in the robot frame
+        opening_nmm, axial_nmm = load_moments_nmm(geometry, q_rad, force, ld.unit,
                                                   ld.offset_mm)
         moment_open += opening_nmm
         axial += axial_nmm

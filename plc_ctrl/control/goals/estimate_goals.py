@@ -61,7 +61,8 @@ class LocateExecutor(Executor):
                 self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
                             f"{'is slack' if drv.slack else 'is moving'}): a compliant joint is on no tooth to find")
                 return
-        res = locate_configurations(ctl.geometry(chain), np.asarray(g.tip_mm, float), g.tolerance_mm, known)
+        geometry = ctl.geometry(chain)  # the tip is measured in the robot frame
+        res = locate_configurations(geometry, geometry.to_chain_mm(np.asarray(g.tip_mm, float)), g.tolerance_mm, known)
         self.matches = int(res.count)
         listed = [[round(math.degrees(x) % 360.0, 6) for x in q] for q in res.q_rad]
         ctl.event("locate", where=g.where, chain=chain.name, tip_mm=list(g.tip_mm), tolerance_mm=g.tolerance_mm,
