@@ -536,9 +536,14 @@ class Controller:
         else:
             self.declared_load[load.chain] = load
 
-    def active_mover(self):
-        """The joint move in progress, if any (a ``moves.JointMover``)."""
-        return getattr(self._exec, "mover", None)
+    def movers(self) -> list:
+        """The joint moves in progress (``moves.JointMover``; one per chain at most)."""
+        movers = getattr(self._exec, "movers", None)
+        return movers() if movers is not None else []
+
+    def mover_on(self, chain: str):
+        """The joint move in progress on this chain, if any."""
+        return next((m for m in self.movers() if m.move.chain == chain), None)
 
     def enter_phase(self, kind: str, phase: str) -> None:
         self.robot.trigger(phase_trigger(kind, phase))  # type: ignore[attr-defined]

@@ -36,11 +36,12 @@ def shaft_limits(chain: ChainConfig) -> AxisLimits:
 
 @dataclass
 class JointMover:
-    """Runs one :class:`JointMove`; ``kind`` is the goal's state (RECONFIGURE / ROTATE_JOINT)."""
+    """Runs one :class:`JointMove`; ``kind`` is the goal's state whose phases it enters
+    (RECONFIGURE, REACH, TURN), or None when several chains move at once."""
 
     ctl: "Controller"
     move: JointMove
-    kind: str
+    kind: str | None
     phase: str = ""
     phase_start_s: float = 0.0
     journal_seq: int = 0
@@ -74,7 +75,8 @@ class JointMover:
     def _enter(self, phase: str, now_s: float) -> None:
         self.phase = phase
         self.phase_start_s = now_s
-        self.ctl.enter_phase(self.kind, phase)
+        if self.kind is not None:  # (None: one of several chains moving at once)
+            self.ctl.enter_phase(self.kind, phase)
 
     def begin(self, now_s: float) -> None:
         ctl, mv = self.ctl, self.move

@@ -208,8 +208,8 @@ class TendonWatch:
                           f"than its position ({w.position_mm:.2f} mm) explains: a load cell or position sensor is "
                           f"off (calibration?), and a ring lifted by a load could not be seen")
                 return False
-            mover = ctl.active_mover()
-            if w.tipping and mover is not None and mover.move.chain == c.name:
+            mover = ctl.mover_on(c.name)
+            if w.tipping and mover is not None:
                 ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is "
                           f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
                 return False

@@ -38,10 +38,12 @@ JOINT_TRANSITIONS = [
 MOVE_PHASES = ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
 # EXECUTING's children, one per goal kind, with their phases (a kind without phases is a leaf).
 # A state name cannot hold the separator, so each is one word: reconfigure and move_joint →
-# RECONFIGURE (absolute targets), rotate_joint → TURN (a relative turn, allowed on an uncertain
-# joint), stiffness → STIFFNESS, wait → WAIT, set_estimate → ESTIMATE, locate → LOCATE.
+# RECONFIGURE (absolute targets), reach → REACH (a tool-tip target, by IK), rotate_joint → TURN
+# (a relative turn, allowed on an uncertain joint), stiffness → STIFFNESS, wait → WAIT,
+# set_estimate → ESTIMATE, locate → LOCATE.
 GOAL_STATES: dict[str, list[str]] = {
     "RECONFIGURE": MOVE_PHASES,
+    "REACH": MOVE_PHASES,
     "TURN": MOVE_PHASES,
     "STIFFNESS": [],
     "WAIT": [],

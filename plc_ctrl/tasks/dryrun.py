@@ -23,6 +23,8 @@ from plc_ctrl.control.goals.kinds import (
     DeclaredLoad,
     Locate,
     MoveJoint,
+    OnChains,
+    Reach,
     Reconfigure,
     RotateJoint,
     SetEstimate,
@@ -32,6 +34,7 @@ from plc_ctrl.control.goals.kinds import (
 from plc_ctrl.control.goals.stiffness import StiffnessError, change_duration_s, check_after, resolve_targets
 from plc_ctrl.control.overload import choose_order
 from plc_ctrl.control.planner import JointMove, PlanError, moves_hold_problem, plan_reconfiguration
+from plc_ctrl.control.reach import plan_reach
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,8 @@ class StepPlan:
     tension_n: dict[str, Any] = field(default_factory=dict)  # stiffness: group → N or "slack"
     duration_s: dict[str, float] = field(default_factory=dict)  # stiffness: group → ramp time
     uncertain_after: tuple[int, ...] = ()  # joints uncertain once the step is done
+    reach: dict[str, Any] = field(default_factory=dict)  # reach: target, the tip it will reach, error
+    chains: dict[str, Any] = field(default_factory=dict)  # a step on several chains: each one's plan
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"where": self.where, "kind": self.kind}
@@ -57,6 +62,10 @@ class StepPlan:
             out["duration_s"] = self.duration_s
         if self.uncertain_after:
             out["uncertain_after"] = list(self.uncertain_after)
+        if self.reach:
+            out["reach"] = self.reach
+        if self.chains:
+            out["chains"] = self.chains
         return out
 
 
@@ -99,7 +108,11 @@ class DryRun:
     def step(self, kind: str, goal: Any) -> StepPlan:
         """Apply one step; PlanError with one line (without the step's path) when refused."""
         self._apply_load(goal)
-        if isinstance(goal, (Reconfigure, MoveJoint, RotateJoint)):
+        if isinstance(goal, OnChains):
+            plans = [self._moves(kind, g) for g in goal.goals]
+            return StepPlan(goal.where, kind, None, tuple(m for p in plans for m in p.moves),
+                            chains={p.chain: p.as_dict() for p in plans})
+        if isinstance(goal, (Reconfigure, MoveJoint, RotateJoint, Reach)):
             return self._moves(kind, goal)
         if isinstance(goal, SetStiffness):
             return self._stiffness(kind, goal)
@@ -157,11 +170,18 @@ class DryRun:
             needed = [goal.joint] if isinstance(goal, MoveJoint) else range(1, chain.n_joints + 1)
             why = self._why_uncertain(chain.name, needed)
             if why:
-                raise PlanError(f"chain {chain.name!r}: {why}: an absolute target needs its angle "
-                                f"(rotate_joint turns it relatively; set_estimate or locate make it known)")
+                what = "a Cartesian target needs every joint's angle" if isinstance(goal, Reach) else (
+                    "an absolute target needs its angle (rotate_joint turns it relatively; set_estimate or "
+                    "locate make it known)")
+                raise PlanError(f"chain {chain.name!r}: {why}: {what}")
             target = list(teeth)
             if isinstance(goal, MoveJoint):
                 target[goal.joint - 1] = int(round(goal.q_rad / chain.tooth_rad)) % chain.teeth
+            elif isinstance(goal, Reach):
+                load = self.load.get(chain.name)
+                reach = plan_reach(chain, self._q_rad(chain.name), goal.target_mm, tolerance_mm=goal.tolerance_mm,
+                                   cost=goal.cost, method=goal.method, direction=None if load is None else load.force_n)
+                target = [int(round(q / chain.tooth_rad)) % chain.teeth for q in reach.q_rad]
             else:
                 target = [int(round(q / chain.tooth_rad)) % chain.teeth for q in goal.q_rad]
             moves = plan_reconfiguration(chain, teeth, target)
@@ -180,7 +200,8 @@ class DryRun:
         if not moves:
             self._check_still(chain.name)
         return StepPlan(goal.where, kind, chain.name, tuple((m.joint, m.delta_teeth) for m in order),
-                        uncertain_after=tuple(sorted(self.doubt[chain.name])))
+                        uncertain_after=tuple(sorted(self.doubt[chain.name])),
+                        reach=reach.as_dict() if isinstance(goal, Reach) else {})
 
     def _stiffness(self, kind: str, goal: SetStiffness) -> StepPlan:
         chain = self.cfg.chain(goal.chain)

@@ -21,6 +21,8 @@ from plc_ctrl.control.goals.kinds import (
     Goal,
     Locate,
     MoveJoint,
+    OnChains,
+    Reach,
     Reconfigure,
     RotateJoint,
     SetEstimate,
@@ -28,6 +30,8 @@ from plc_ctrl.control.goals.kinds import (
     Wait,
 )
 from plc_ctrl.control.planner import PlanError, angle_to_tooth
+from plc_ctrl.control.reach import COSTS, METHODS
+from plc_ctrl.reader import short_repr
 
 MAX_FORCE_N = 10_000.0
 MAX_LENGTH_MM = 10_000.0
@@ -73,13 +77,56 @@ def read_load(s: _Reader, cfg: RobotConfig, chain: ChainConfig | None):
     return DeclaredLoad(chain.name, force, unit, offset)
 
 
-def _reconfigure(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
-    chain = read_chain(s, cfg)
-    q = s.sequence("q_deg")
+def _per_chain(s: _Reader, cfg: RobotConfig, read_one) -> list:
+    """``chains: {name: value, …}`` → one sub-goal per chain (each chain at most once)."""
+    if s.has("chain"):
+        s.fail("give chain or chains, not both")
+    cr = s.child("chains")
+    if not cr.data:
+        cr.fail("must name at least one chain")
+    out = []
+    for name in list(cr.data):
+        try:
+            chain = cfg.chain(name if isinstance(name, str) else None)
+        except ConfigError as e:
+            cr.fail(str(e).split(": ", 1)[-1], str(name))
+        cr.used.add(name)
+        out.append(read_one(cr, chain, str(name), cr.data[name]))
+    return out
+
+
+def _read_angles(s: _Reader, key: str, chain: ChainConfig, q) -> tuple[float, ...]:
+    if not isinstance(q, list):
+        s.fail(f"must be a list of {chain.n_joints} angles, got {short_repr(q)}", key)
     if len(q) != chain.n_joints:
-        s.fail(f"chain {chain.name!r} has {chain.n_joints} joints, got {len(q)} angles", "q_deg")
-    teeth = [read_tooth(s, f"q_deg[{k}]", v, chain.teeth) for k, v in enumerate(q)]
-    return Reconfigure(chain.name, tuple(t * chain.tooth_rad for t in teeth), where, read_load(s, cfg, chain))
+        s.fail(f"chain {chain.name!r} has {chain.n_joints} joints, got {len(q)} angles", key)
+    return tuple(read_tooth(s, f"{key}[{k}]", v, chain.teeth) * chain.tooth_rad for k, v in enumerate(q))
+
+
+def _reconfigure(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    if s.has("chains"):
+        goals = _per_chain(s, cfg, lambda cr, c, key, q: Reconfigure(c.name, _read_angles(cr, key, c, q), where))
+        return OnChains(tuple(goals), where, read_load(s, cfg, None if len(cfg.chains) > 1 else cfg.chains[0]))
+    chain = read_chain(s, cfg)
+    return Reconfigure(chain.name, _read_angles(s, "q_deg", chain, s.raw("q_deg")), where, read_load(s, cfg, chain))
+
+
+def _reach(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    tol = s.number("tolerance_mm", lo=0, lo_open=True, hi=1000) if s.has("tolerance_mm") else None
+    s.used.add("tolerance_mm")
+    cost = s.choice("cost", COSTS, "reference", what="cost")
+    method = s.choice("method", METHODS, "auto", what="IK method")
+
+    def target(r: _Reader, key: str, value) -> tuple[float, float, float]:
+        probe = _Reader(r.file, r.path, {key: value})
+        return probe.vec3(key, bound=MAX_LENGTH_MM)
+
+    if s.has("chains"):
+        goals = _per_chain(s, cfg, lambda cr, c, key, v: Reach(c.name, target(cr, key, v), tol, cost, method, where))
+        return OnChains(tuple(goals), where, read_load(s, cfg, None if len(cfg.chains) > 1 else cfg.chains[0]))
+    chain = read_chain(s, cfg)
+    return Reach(chain.name, s.vec3("target_mm", bound=MAX_LENGTH_MM), tol, cost, method, where,
+                 read_load(s, cfg, chain))
 
 
 def _move_joint(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
@@ -167,6 +214,7 @@ def _locate(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
 
 STEP_KINDS: dict[str, Callable[[_Reader, RobotConfig, str], Goal]] = {
     "reconfigure": _reconfigure,
+    "reach": _reach,
     "move_joint": _move_joint,
     "rotate_joint": _rotate_joint,
     "wait": _wait,

@@ -66,6 +66,37 @@ class RotateJoint:
 
 
 @dataclass(frozen=True)
+class Reach:
+    """Bring the tool tip to a point (robot frame, mm) by IK, then by sequential reconfiguration."""
+
+    chain: str
+    target_mm: tuple[float, float, float]
+    tolerance_mm: float | None = None  # None: the workspace resolution where at hand, else 5 mm
+    cost: str = "reference"  # reference | moves | stiffness (along the declared load)
+    method: str = "auto"  # auto | kdtree | mitm
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+
+@dataclass(frozen=True)
+class OnChains:
+    """One step on several chains (``reconfigure`` or ``reach`` with ``chains:``): each chain has
+    its own shaft and tendons, so their plans run at the same time."""
+
+    goals: tuple  # one Reconfigure or Reach per chain
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+    @property
+    def KIND(self) -> str:  # noqa: N802 (the goal_kind hook)
+        return goal_kind(self.goals[0])
+
+    @property
+    def chain(self) -> None:
+        return None
+
+
+@dataclass(frozen=True)
 class Wait:
     duration_s: float
     where: str = ""
@@ -113,12 +144,13 @@ class Locate:
     load: LoadChange = KEEP_LOAD
 
 
-Goal = Union[Reconfigure, MoveJoint, RotateJoint, Wait, SetStiffness, SetEstimate, Locate]
+Goal = Union[Reconfigure, MoveJoint, RotateJoint, Reach, OnChains, Wait, SetStiffness, SetEstimate, Locate]
 
 
 def goal_kind(goal: object) -> str:
     """The task-file name of a goal's kind: ``reconfigure``, ``move_joint``, …"""
-    return getattr(type(goal), "KIND", None) or _snake(type(goal).__name__)
+    kind = getattr(goal, "KIND", None)
+    return kind if isinstance(kind, str) else _snake(type(goal).__name__)
 
 
 def goal_chain(goal: object) -> str | None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .estimate_goals import LocateExecutor, SetEstimateExecutor
-from .kinds import Locate, MoveJoint, Reconfigure, RotateJoint, SetEstimate, SetStiffness, Wait
-from .reconfigure import ReconfigureExecutor, TurnExecutor
+from .kinds import Locate, MoveJoint, OnChains, Reach, Reconfigure, RotateJoint, SetEstimate, SetStiffness, Wait
+from .reconfigure import ReachExecutor, ReconfigureExecutor, TurnExecutor, _executor_state
 from .stiffness import StiffnessExecutor
 from .wait import WaitExecutor
 
@@ -17,6 +17,7 @@ if TYPE_CHECKING:
 EXECUTORS: dict[type, type] = {
     Reconfigure: ReconfigureExecutor,
     MoveJoint: ReconfigureExecutor,
+    Reach: ReachExecutor,
     RotateJoint: TurnExecutor,
     SetStiffness: StiffnessExecutor,
     Wait: WaitExecutor,
@@ -26,6 +27,8 @@ EXECUTORS: dict[type, type] = {
 
 
 def executor_for(ctl: "Controller", goal: Any) -> "Executor":
+    if isinstance(goal, OnChains):
+        return _executor_state(goal)(ctl, goal)
     try:
         cls = EXECUTORS[type(goal)]
     except KeyError:
