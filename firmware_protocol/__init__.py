@@ -23,8 +23,9 @@ from typing import Any
 
 import cantools
 
-PROTOCOL_VERSION = (1, 1)  # (major, minor): a node of another major version is refused
+PROTOCOL_VERSION = (1, 2)  # (major, minor): a node of another major version is refused
 # 1.1: TendonSetpoint gained tension_n (appended, DLC 6 → 8) and mode TENSION
+# 1.2: ShaftSetpoint gained torque_limit_nmm (appended, DLC 6 → 8) and mode TORQUE_LIMITED
 
 DBC_PATH = Path(__file__).with_name("plc.dbc")
 NODE_ID_BITS = 7
@@ -58,6 +59,7 @@ class Mode(enum.IntEnum):
     HOLD = 0
     POSITION = 1
     TENSION = 2  # tendon nodes only: regulate the load cell's tension to tension_n, up to position_mm
+    TORQUE_LIMITED = 3  # shaft nodes only: toward angle_rad, never beyond torque_limit_nmm, no STALL there
 
 
 class Fault(enum.IntFlag):

@@ -120,12 +120,12 @@ def test_load_arithmetic_of_the_five_unit_arm():
     for name in ("EStop", "NodeCommand", "ParamRequest", "ParamResponse", "Identify"):
         assert rows[name]["frames_per_s"] == 0 and rows[name]["rate_hz"] is None
     assert rows["TendonSetpoint"]["bits_per_frame"] == 135  # DLC 8 since protocol 1.1
-    assert rows["ShaftSetpoint"]["bits_per_frame"] == 115  # DLC 6
+    assert rows["ShaftSetpoint"]["bits_per_frame"] == 135  # DLC 8 since protocol 1.2
     assert rows["TendonStatus"]["bits_per_frame"] == 135  # DLC 8
     assert rows["Heartbeat"]["bits_per_frame"] == 125  # DLC 7
     assert load["frames_per_s"] == 1250 + 250 + 625 + 125 + 60
-    assert load["bits_per_s"] == 1250 * 135 + 250 * 115 + 750 * 135 + 60 * 125 == 306_250
-    assert load["utilization"] == pytest.approx(0.30625)
+    assert load["bits_per_s"] == 1250 * 135 + 250 * 135 + 750 * 135 + 60 * 125 == 311_250
+    assert load["utilization"] == pytest.approx(0.31125)
     assert sum(r["utilization"] for r in rows.values()) == pytest.approx(load["utilization"])
 
 
@@ -146,11 +146,11 @@ def test_a_config_over_budget_is_refused():
 
 def test_budget_limit_is_inclusive_and_bitrate_matters():
     cfg = load_config(ROOT / "config" / "five_unit_arm.yaml")
-    at_limit = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, bitrate=612_500))  # 306250 / 612500 = 0.5
+    at_limit = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, bitrate=622_500))  # 311250 / 622500 = 0.5
     assert busload.bus_load(at_limit)["utilization"] == 0.5
     busload.check_bus_budget(at_limit)
     slower = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, bitrate=500_000))
-    with pytest.raises(ConfigError, match=r"over budget: 61\.3 % of 500000 bit/s"):
+    with pytest.raises(ConfigError, match=r"over budget: 62\.3 % of 500000 bit/s"):
         busload.check_bus_budget(slower)
 
 

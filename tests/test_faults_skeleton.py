@@ -83,7 +83,7 @@ def test_node_of_other_major_protocol_is_refused():
     cfg = arm()
     r, session, _ = lockstep(cfg, [], sim_protocol_version=(2, 0))
     assert r["state"] == "FAULT"
-    assert "speaks protocol 2.0, this host speaks 1.1: refusing it" in r["fault"]
+    assert "speaks protocol 2.0, this host speaks 1.2: refusing it" in r["fault"]
     # refused before enabling: no node was ever made OPERATIONAL
     assert all(n.state == NodeState.PRE_OPERATIONAL for n in session.sim.nodes.values())
 

@@ -179,6 +179,7 @@ def test_every_identifier_has_one_kind_of_transmitter():
 # signals appended since 1.0, by message: (new DLC, [(name, start, length, signed, scale)])
 APPENDED_SINCE_1_0 = {
     "TendonSetpoint": (8, [("tension_n", 48, 16, False, 0.01)]),  # 1.1: TENSION mode's target
+    "ShaftSetpoint": (8, [("torque_limit_nmm", 48, 16, False, 1)]),  # 1.2: TORQUE_LIMITED mode's cap
 }
 
 
@@ -233,15 +234,15 @@ def test_tendon_setpoint_tension_keeps_the_1_0_bytes_in_place():
 
 
 def test_modes_and_version():
-    assert fp.PROTOCOL_VERSION == (1, 1)
+    assert fp.PROTOCOL_VERSION == (1, 2)
     assert DB.version == f"plc-ctrl {fp.PROTOCOL_VERSION[0]}.{fp.PROTOCOL_VERSION[1]}"
-    assert {e.name: e.value for e in fp.Mode} == {"HOLD": 0, "POSITION": 1, "TENSION": 2}
+    assert {e.name: e.value for e in fp.Mode} == {"HOLD": 0, "POSITION": 1, "TENSION": 2, "TORQUE_LIMITED": 3}
 
     def choices(msg, sig):
         return {int(k): str(v) for k, v in MESSAGES[msg].get_signal_by_name(sig).choices.items()}
 
     assert choices("TendonSetpoint", "mode") == {0: "HOLD", 1: "POSITION", 2: "TENSION"}
-    assert choices("ShaftSetpoint", "mode") == {0: "HOLD", 1: "POSITION"}  # TENSION is a tendon mode
+    assert choices("ShaftSetpoint", "mode") == {0: "HOLD", 1: "POSITION", 3: "TORQUE_LIMITED"}  # TENSION: tendons
 
 
 def test_identify_carries_version_kind_and_hash():
@@ -252,7 +253,7 @@ def test_identify_carries_version_kind_and_hash():
     assert f.can_id == 0x789 and len(f.data) == 8
     assert f.data[3:7] == h.to_bytes(4, "little")
     d = fp.decode(f)
-    assert d.signals == {"protocol_major": 1, "protocol_minor": 1, "node_kind": 2, "dbc_hash": h, "reason": 1}
+    assert d.signals == {"protocol_major": 1, "protocol_minor": 2, "node_kind": 2, "dbc_hash": h, "reason": 1}
 
 
 def test_param_request_and_response():
@@ -276,7 +277,7 @@ def test_param_request_and_response():
 
 def test_check_protocol_version():
     fp.check_protocol_version(4, fp.PROTOCOL_VERSION[0], fp.PROTOCOL_VERSION[1] + 3)  # another minor is fine
-    with pytest.raises(fp.ProtocolError, match=r"node 4 speaks protocol 2\.0, the host speaks 1\.1: major versions differ"):
+    with pytest.raises(fp.ProtocolError, match=r"node 4 speaks protocol 2\.0, the host speaks 1\.2: major versions differ"):
         fp.check_protocol_version(4, 2, 0)
 
 

@@ -219,7 +219,8 @@ def test_tension_mode_on_a_shaft_node_is_a_bad_setpoint():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     sim = enabled_sim(cfg)
     shaft = sim.nodes[cfg.chains[0].shaft.node_id]
-    sim.receive([encode("ShaftSetpoint", shaft.node_id, angle_rad=0.0, mode=int(Mode.TENSION), counter=1)], 0.01)
+    sim.receive([encode("ShaftSetpoint", shaft.node_id, angle_rad=0.0, mode=int(Mode.TENSION), counter=1,
+                        torque_limit_nmm=0)], 0.01)
     assert shaft.state == NodeState.FAULT and shaft.faults == Fault.BAD_SETPOINT
 
 
@@ -293,7 +294,9 @@ def test_a_perched_ring_stops_the_actuator_short_by_a_tooth_height_in_tension_mo
     assert x[-1] == pytest.approx(2.0 - 1.0 + 30.0 / 20.0, abs=1e-6)  # 2.5 mm, not 3.5 mm
     tension, x = _mesh_joint_3(r)
     meshed_at = np.argmax(tension < 20.0)
-    assert tension[meshed_at] == pytest.approx(30.0 - 20.0 * 1.0, abs=1e-6)  # lost k·h at once
+    # lost k·h at once — less the little the shaft's twist that turned it in lifts the ring up its
+    # flanks (tooth-flank model: ~0.1 mm, dropping back as the twist relaxes)
+    assert 30.0 - 20.0 * 1.0 <= tension[meshed_at] < 30.0 - 20.0 * 0.8
     assert x[-1] == pytest.approx(3.5, abs=1e-6) and tension[-1] == pytest.approx(30.0, abs=1e-6)  # pulled in by h
     assert chain.effective_slack_mm().tolist() == [2.0] * 5
 
@@ -338,7 +341,7 @@ def test_tension_setpoint_round_trips_in_python_and_c(harness):  # noqa: F811
     header = (C_DIR / "plc.h").read_text()
     assert "#define PLC_TENDON_SETPOINT_LENGTH (8u)" in header
     assert "#define PLC_TENDON_SETPOINT_MODE_TENSION_CHOICE (2u)" in header
-    assert "#define PLC_PROTOCOL_VERSION_MINOR 1u" in (C_DIR / "plc_protocol_ids.h").read_text()
+    assert "#define PLC_PROTOCOL_VERSION_MINOR 2u" in (C_DIR / "plc_protocol_ids.h").read_text()
 
 
 def test_invariant_checker_holds_tension_setpoints_to_the_group_limits():

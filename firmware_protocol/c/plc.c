@@ -399,11 +399,11 @@ int plc_shaft_setpoint_pack(
 {
     uint32_t angle_rad;
 
-    if (size < 6u) {
+    if (size < 8u) {
         return (-EINVAL);
     }
 
-    memset(&dst_p[0], 0, 6);
+    memset(&dst_p[0], 0, 8);
 
     angle_rad = (uint32_t)src_p->angle_rad;
     dst_p[0] |= pack_left_shift_u32(angle_rad, 0u, 0xffu);
@@ -412,8 +412,10 @@ int plc_shaft_setpoint_pack(
     dst_p[3] |= pack_right_shift_u32(angle_rad, 24u, 0xffu);
     dst_p[4] |= pack_left_shift_u8(src_p->mode, 0u, 0xffu);
     dst_p[5] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(src_p->torque_limit_nmm, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(src_p->torque_limit_nmm, 8u, 0xffu);
 
-    return (6);
+    return (8);
 }
 
 int plc_shaft_setpoint_unpack(
@@ -423,7 +425,7 @@ int plc_shaft_setpoint_unpack(
 {
     uint32_t angle_rad;
 
-    if (size < 6u) {
+    if (size < 8u) {
         return (-EINVAL);
     }
 
@@ -434,6 +436,8 @@ int plc_shaft_setpoint_unpack(
     dst_p->angle_rad = (int32_t)angle_rad;
     dst_p->mode = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
     dst_p->counter = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
+    dst_p->torque_limit_nmm = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    dst_p->torque_limit_nmm |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
 
     return (0);
 }
@@ -511,6 +515,26 @@ bool plc_shaft_setpoint_counter_is_in_range(uint8_t value)
 bool plc_shaft_setpoint_counter_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint16_t plc_shaft_setpoint_torque_limit_nmm_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double plc_shaft_setpoint_torque_limit_nmm_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool plc_shaft_setpoint_torque_limit_nmm_is_in_range(uint16_t value)
+{
+    return (value <= 2047u);
+}
+
+bool plc_shaft_setpoint_torque_limit_nmm_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 2047.0));
 }
 
 int plc_tendon_status_pack(

@@ -60,7 +60,7 @@ extern "C" {
 #define PLC_E_STOP_LENGTH (1u)
 #define PLC_NODE_COMMAND_LENGTH (1u)
 #define PLC_TENDON_SETPOINT_LENGTH (8u)
-#define PLC_SHAFT_SETPOINT_LENGTH (6u)
+#define PLC_SHAFT_SETPOINT_LENGTH (8u)
 #define PLC_TENDON_STATUS_LENGTH (8u)
 #define PLC_SHAFT_STATUS_LENGTH (8u)
 #define PLC_PARAM_REQUEST_LENGTH (7u)
@@ -95,6 +95,7 @@ extern "C" {
 
 #define PLC_SHAFT_SETPOINT_MODE_HOLD_CHOICE (0u)
 #define PLC_SHAFT_SETPOINT_MODE_POSITION_CHOICE (1u)
+#define PLC_SHAFT_SETPOINT_MODE_TORQUE_LIMITED_CHOICE (3u)
 
 #define PLC_PARAM_REQUEST_PARAM_ID_MAX_TENSION_CHOICE (1u)
 #define PLC_PARAM_REQUEST_PARAM_ID_MAX_SPEED_CHOICE (2u)
@@ -151,6 +152,7 @@ extern "C" {
 #define PLC_SHAFT_SETPOINT_ANGLE_RAD_NAME "angle_rad"
 #define PLC_SHAFT_SETPOINT_MODE_NAME "mode"
 #define PLC_SHAFT_SETPOINT_COUNTER_NAME "counter"
+#define PLC_SHAFT_SETPOINT_TORQUE_LIMIT_NMM_NAME "torque_limit_nmm"
 #define PLC_TENDON_STATUS_POSITION_MM_NAME "position_mm"
 #define PLC_TENDON_STATUS_VELOCITY_MM_S_NAME "velocity_mm_s"
 #define PLC_TENDON_STATUS_TENSION_N_NAME "tension_n"
@@ -259,7 +261,7 @@ struct plc_tendon_setpoint_t {
 /**
  * Signals in message ShaftSetpoint.
  *
- * Priority 4 of 10. Host to shaft node (base 0x180 + node id), every control tick. Absolute motor angle setpoint. A valid setpoint feeds the node watchdog. Mode 2 (TENSION) is for tendon nodes only: on a shaft node it is a BAD_SETPOINT (latched).
+ * Priority 4 of 10. Host to shaft node (base 0x180 + node id), every control tick. Absolute motor angle setpoint. A valid setpoint feeds the node watchdog. Mode 1 POSITION: go to angle_rad (a torque at the node's TORQUE_LIMIT short of it, held for its stall time, latches STALL). Mode 3 TORQUE_LIMITED (protocol 1.2, for driving a screw): go toward angle_rad but never beyond torque_limit_nmm (the node uses the smaller of it and its TORQUE_LIMIT parameter); held at that torque short of the angle, the node holds there, no STALL (the torque reached is the screw seating). In the other modes torque_limit_nmm is ignored (the host sends 0). Mode 2 (TENSION) is for tendon nodes only: on a shaft node it is a BAD_SETPOINT (latched), as TORQUE_LIMITED with torque_limit_nmm 0 is.
  *
  * All signal values are as on the CAN bus.
  */
@@ -284,6 +286,15 @@ struct plc_shaft_setpoint_t {
      * Offset: 0
      */
     uint8_t counter;
+
+    /**
+     * TORQUE_LIMITED: the torque the drive may reach, capped by the node's TORQUE_LIMIT; HOLD and POSITION: ignored (the host sends 0)
+     *
+     * Range: 0..2047 (0..2047 N.mm)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t torque_limit_nmm;
 };
 
 /**
@@ -1052,6 +1063,46 @@ bool plc_shaft_setpoint_counter_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool plc_shaft_setpoint_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t plc_shaft_setpoint_torque_limit_nmm_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double plc_shaft_setpoint_torque_limit_nmm_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_shaft_setpoint_torque_limit_nmm_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool plc_shaft_setpoint_torque_limit_nmm_is_in_phys_range(double value);
 
 /**
  * Pack message TendonStatus.

@@ -14,10 +14,10 @@
 #include <stdint.h>
 
 #define PLC_PROTOCOL_VERSION_MAJOR 1u
-#define PLC_PROTOCOL_VERSION_MINOR 1u
+#define PLC_PROTOCOL_VERSION_MINOR 2u
 
 /* First 8 hex digits of the SHA-256 of plc.dbc (line endings normalised to LF). */
-#define PLC_DBC_HASH 0x77D3663Eu
+#define PLC_DBC_HASH 0x5BE2F150u
 
 #define PLC_NODE_ID_BITS 7u
 #define PLC_NODE_ID_MASK 0x7Fu

@@ -321,9 +321,14 @@ class TendonNode(SimNode):
 
 
 class ShaftNode(SimNode):
-    """Rotary motor at the chain's base; the plant decides whether the shaft can turn."""
+    """Rotary motor at the chain's base; the plant decides whether the shaft can turn.
+
+    In TORQUE_LIMITED mode (driving a screw) the drive's torque is capped at the setpoint's
+    ``torque_limit_nmm`` (never above the TORQUE_LIMIT parameter), and holding there short of the
+    target is not a stall: the screw has seated."""
 
     kind = NodeKind.SHAFT
+    SETPOINT_MODES = (Mode.HOLD, Mode.POSITION, Mode.TORQUE_LIMITED)
     HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.SHAFT}
 
     def params(self) -> dict[ParamId, float]:
@@ -350,29 +355,44 @@ class ShaftNode(SimNode):
         self.torque_nmm = 0.0
         self.velocity_rad_s = 0.0
         self.stalled = False
+        self.drive_limit_nmm: float | None = None  # TORQUE_LIMITED: the setpoint's cap, else None
+
+    @property
+    def active_torque_limit_nmm(self) -> float:
+        """The torque the drive may reach now."""
+        if self.drive_limit_nmm is None:
+            return self.torque_limit_nmm
+        return min(self.drive_limit_nmm, self.torque_limit_nmm)
 
     def _on_message(self, msg: Decoded, now_s: float) -> None:
         if msg.name != "ShaftSetpoint":
             return
         angle = float(msg.signals["angle_rad"])
-        moving = int(msg.signals["mode"]) == Mode.POSITION
+        mode = int(msg.signals["mode"])
+        moving = mode in (Mode.POSITION, Mode.TORQUE_LIMITED)
         if self.state == NodeState.OPERATIONAL and moving and abs(angle - self.target_rad) > MAX_SHAFT_SETPOINT_JUMP_RAD:
             self.latch(Fault.BAD_SETPOINT)  # a streamed trajectory never jumps this far in one step
             return  # (a HOLD setpoint's angle commands nothing: the motor may have been back-driven)
-        if not self.accept_setpoint(now_s, int(msg.signals["mode"]), int(msg.signals["counter"])):
+        if mode == Mode.TORQUE_LIMITED and self.state == NodeState.OPERATIONAL and not msg.signals["torque_limit_nmm"] > 0:
+            self.latch(Fault.BAD_SETPOINT)  # a drive that may give no torque is no command
             return
-        if int(msg.signals["mode"]) == Mode.POSITION:
+        if not self.accept_setpoint(now_s, mode, int(msg.signals["counter"])):
+            return
+        if moving:
             self.target_rad = angle
+            self.drive_limit_nmm = float(msg.signals["torque_limit_nmm"]) if mode == Mode.TORQUE_LIMITED else None
         else:
             self.hold()
 
     def hold(self) -> None:
         self.target_rad = self.angle_rad
+        self.drive_limit_nmm = None
 
     def update_stall(self, stalled: bool, dt_s: float) -> None:
-        """Held at the torque limit short of the target for stall_time_s → latch STALL and hold."""
-        self.stalled = stalled
-        self._stalled_for_s = self._stalled_for_s + dt_s if stalled else 0.0
+        """Held at the torque limit short of the target for stall_time_s → latch STALL and hold
+        (in TORQUE_LIMITED mode that is the point: no stall)."""
+        self.stalled = stalled and self.drive_limit_nmm is None
+        self._stalled_for_s = self._stalled_for_s + dt_s if self.stalled else 0.0
         if self._stalled_for_s > self.stall_time_s and not self.faults & Fault.STALL:
             self.latch(Fault.STALL)
 
