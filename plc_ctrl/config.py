@@ -18,6 +18,7 @@ import numpy as np
 
 from firmware_protocol import NODE_HARD_LIMITS, TENDON_TRAVEL_MM, NodeKind, ParamId
 from plc_ctrl.busload import check_bus_budget
+from plc_ctrl.model.teeth import flank_slope
 from plc_ctrl.reader import ConfigError, Reader, describe, format_int, load_yaml, short_repr
 from plc_ctrl.reader import fmt as _fmt
 
@@ -67,6 +68,8 @@ class UnitConfig:
     fulcrum_height_mm: float
     tooth_height_mm: float = 1.0  # the ring must lift this far before the teeth let go
     capture_window_rad: float = math.radians(16.2)  # a ring this close to a tooth cams onto it
+    tooth_radius_mm: float = 5.0  # mean radius of the ring's teeth (torque about the axis → flank force)
+    tooth_friction: float = 0.2  # flank friction coefficient (resin on resin)
 
     @property
     def tooth_rad(self) -> float:
@@ -253,6 +256,8 @@ _UNIT_DEFAULTS = {
     "tendon_radius_mm": 6.0,
     "fulcrum_height_mm": 20.0,
     "tooth_height_mm": 1.0,
+    "tooth_radius_mm": 5.0,
+    "tooth_friction": 0.2,
     "capture_window_deg": None,  # default: 90 % of half a tooth (16.2° for 10 teeth)
 }
 
@@ -277,6 +282,8 @@ def _read_unit(r: Reader, defaults: dict[str, Any]) -> UnitConfig:
         tendon_radius_mm=_length(r, "tendon_radius_mm"),
         fulcrum_height_mm=_length(r, "fulcrum_height_mm"),
         tooth_height_mm=r.number("tooth_height_mm", _UNIT_DEFAULTS["tooth_height_mm"], lo=0.01, hi=10),
+        tooth_radius_mm=r.number("tooth_radius_mm", _UNIT_DEFAULTS["tooth_radius_mm"], lo=0.1, hi=MAX_LENGTH_MM),
+        tooth_friction=r.number("tooth_friction", _UNIT_DEFAULTS["tooth_friction"], lo=0, hi=1, hi_open=True),
     )
     half_tooth_deg = 180.0 / u.teeth
     if r.data.get("capture_window_deg") is None:
@@ -285,6 +292,11 @@ def _read_unit(r: Reader, defaults: dict[str, Any]) -> UnitConfig:
     else:
         capture_deg = r.number("capture_window_deg", lo=0, lo_open=True, hi=half_tooth_deg)
     u = dataclasses.replace(u, capture_window_rad=math.radians(capture_deg))
+    flank = flank_slope(u.teeth, u.tooth_radius_mm, u.tooth_height_mm)
+    if u.tooth_friction * flank >= 1.0:
+        r.fail(f"with flanks at {math.degrees(math.atan(flank)):.1f}° (teeth {u.teeth}, tooth_radius_mm "
+               f"{_fmt(u.tooth_radius_mm)}, tooth_height_mm {_fmt(u.tooth_height_mm)}) the teeth would self-lock: "
+               f"no torque could make them slip, which no real ring does", "tooth_friction")
     if u.spine_inner_diameter_mm >= u.spine_outer_diameter_mm:
         r.fail(f"must be less than spine_outer_diameter_mm ({_fmt(u.spine_outer_diameter_mm)}), "
                f"got {_fmt(u.spine_inner_diameter_mm)}", "spine_inner_diameter_mm")

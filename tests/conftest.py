@@ -54,7 +54,7 @@ class InvariantChecker:
                 continue
             angle, last = m.signals["angle_rad"], self._last_shaft.get(m.node_id)
             self._last_shaft[m.node_id] = angle
-            if m.signals["mode"] != Mode.POSITION or last is None or abs(angle - last) < 1e-9:
+            if m.signals["mode"] not in (Mode.POSITION, Mode.TORQUE_LIMITED) or last is None or abs(angle - last) < 1e-9:
                 continue
             chain = shafts[m.node_id]
             self.shaft_moves += 1
@@ -104,7 +104,11 @@ class InvariantChecker:
                     continue
                 d = (c.q_rad[name][j - 1] - chain_sim.q_rad[j - 1] + math.pi) % (2 * math.pi) - math.pi
                 self.known_checks += 1
-                assert abs(d) < 1e-6, (f"t={now_s}: {name} joint {j} known at "
+                # a ring the shaft's torque holds up its flanks is off its tooth centre but on its
+                # tooth (elastic: it drops back when the torque goes); its tooth is what is claimed
+                half = 0.5 * session.cfg.chain(name).tooth_rad
+                on_flank = chain_sim.flank_lift_mm[j - 1] > 0.0 and abs(d) < half
+                assert on_flank or abs(d) < 1e-6, (f"t={now_s}: {name} joint {j} known at "
                                        f"{math.degrees(c.q_rad[name][j - 1]):.3f}°, robot at "
                                        f"{math.degrees(chain_sim.q_rad[j - 1]):.3f}°")
 

@@ -137,24 +137,31 @@ def test_a_tipping_group_blocks_the_next_move():
     assert r["uncertain_joints"] == [1, 2, 3] and r["q_deg_true"][3:] == r["q_deg_estimated"][3:]
 
 
-def test_screw_seats_and_stalls_the_shaft():
+def test_a_plain_move_into_a_seated_screw_stops_on_the_rear_teeth_not_the_stall():
+    """move_joint knows nothing of screws: it drives at the shaft's full torque. Past the seat the
+    reaction (up to twice the shaft's torque about a rear joint, cos 30 deg the other way) climbs the
+    rear group's flanks; the controller sees the tension rise it cannot explain and faults before any
+    ring crosses a crest or the shaft stalls."""
     cfg = load_config(config_path("pipe_robot.yaml"))
     session = Session(cfg, SessionOptions())
-    session.sim.chains["pipe"].screws[16] = Screw("pipe", 16, run_torque_nmm=10.0, seat_after_rad=math.pi,
-                                                  seat_stiffness_nmm_per_rad=300.0)
+    plant = session.sim.chains["pipe"]
+    plant.screws[16] = Screw("pipe", 16, run_torque_nmm=10.0, seat_after_rad=math.pi,
+                             seat_stiffness_nmm_per_rad=300.0)
     torques = []
     session.hooks.append(lambda s, t, f: torques.append(s.sim.chains["pipe"].shaft.torque_nmm))
     session.submit([MoveJoint("pipe", 16, math.radians(q)) for q in (144, 288, 72, 216, 0)])
     r = run_lockstep(session, 60.0)
     session.close()
-    assert r["state"] == "FAULT" and "STALL" in r["fault"]
-    shaft = session.sim.chains["pipe"].shaft
-    assert shaft.faults & Fault.STALL
-    assert max(torques) == pytest.approx(cfg.chain(None).shaft.torque_limit_nmm)
-    turned = session.sim.chains["pipe"].screw_turned_rad[16]
-    # it seated after half a turn, then turned on until the torque reached the limit, no further
-    limit_turn = math.pi + (300.0 - 20.0 - 10.0) / 300.0
-    assert turned == pytest.approx(limit_turn, abs=0.02)
+    assert r["state"] == "FAULT"
+    assert "group 'rear': ring tipping while joint 16 is free" in r["fault"]
+    assert not plant.shaft.faults & Fault.STALL
+    assert max(torques) < cfg.chain(None).shaft.torque_limit_nmm
+    assert plant.slip_events == []  # stopped on the flanks, no tooth lost
+    assert plant.screw_turned_rad[16] > math.pi  # it did seat first
+    tooth = math.degrees(cfg.chain(None).units[0].tooth_rad)
+    est, true = np.array(r["q_deg_estimated"]), np.array(r["q_deg_true"])
+    known = [j for j in range(len(est)) if j + 1 not in r["uncertain_joints"]]
+    assert known and np.all(np.abs(est[known] - true[known]) < tooth / 2)  # same tooth, flanks loaded
 
 
 # -- scenario files ---------------------------------------------------------------------------

@@ -1,9 +1,6 @@
-# Drive the pipe robot's last unit round twice (five steps of +144 deg, each the short way),
-# as for screwing; with config/scenarios/pipe_screw.yaml the screw seats and the shaft stalls.
+# Seat a screw with the pipe robot's last unit: drive joint 16 through the shaft, torque-limited,
+# until the screw holds at its seat torque (with config/scenarios/pipe_screw.yaml it seats after
+# half a turn), then relock the joint on the nearest tooth.
 name: pipe_screw
 steps:
-  - move_joint: {chain: pipe, joint: 16, q_deg: 144}
-  - move_joint: {chain: pipe, joint: 16, q_deg: 288}
-  - move_joint: {chain: pipe, joint: 16, q_deg: 72}
-  - move_joint: {chain: pipe, joint: 16, q_deg: 216}
-  - move_joint: {chain: pipe, joint: 16, q_deg: 0}
+  - screw: {chain: pipe, joint: 16, direction: tighten, max_turns: 2, seat_torque_nmm: 150}

@@ -62,6 +62,7 @@ class Controller:
         self.estimate = estimate if estimate is not None else Estimate(cfg, q_rad)
 
         self.shaft_cmd_rad: dict[str, float] = {}
+        self.shaft_torque_limit_nmm: dict[str, float] = {}  # a screw drives the chain's shaft torque-limited
         self.last_shaft_sent: dict[str, float] = {}
         self.holding = False  # after a fault every setpoint is HOLD at the measured state
         self._counter = 0
@@ -254,6 +255,7 @@ class Controller:
         self.robot.fault()  # type: ignore[attr-defined]
         self.holding = True
         self.locking.drop()
+        self.shaft_torque_limit_nmm.clear()  # a held shaft is back at its configured limit
         self.hold_at_measured()
         if self._exec is not None:
             self._exec.on_fault(self._now_s)
@@ -559,6 +561,10 @@ class Controller:
     def shaft_angle(self, chain: ChainConfig) -> float:
         return float(self.nodes[chain.shaft.node_id].status.get("angle_rad", 0.0))
 
+    def shaft_torque(self, chain: ChainConfig) -> float:
+        """The torque the shaft node measures (N·mm, signed along +q)."""
+        return float(self.nodes[chain.shaft.node_id].status.get("torque_nmm", 0.0))
+
     def programmed_tensions(self) -> dict[str, float]:
         """Group → the tension it is programmed to hold (0 for a slack group)."""
         return {n: (0.0 if d.slack else d.target_tension_n) for n, d in self.tendons.items()}
@@ -683,7 +689,7 @@ class Controller:
         shaft_mode = {c.name: self._shaft_mode(c) for c in self.cfg.chains}
         for c in self.cfg.chains:  # invariant 1 first, so every frame of the tick agrees on the mode
             shaft = self.shaft_cmd_rad.get(c.name)
-            if (shaft is not None and shaft_mode[c.name] == Mode.POSITION
+            if (shaft is not None and shaft_mode[c.name] in (Mode.POSITION, Mode.TORQUE_LIMITED)
                     and shaft != self.last_shaft_sent.get(c.name, shaft) and not safety.shaft_may_turn(c, self.joints)):
                 self.fault(f"chain {c.name!r}: shaft commanded to turn while not exactly one single-joint "
                            f"group is free and rotating (invariant 1)")
@@ -714,8 +720,9 @@ class Controller:
             if shaft is None:
                 continue
             self.last_shaft_sent[c.name] = shaft
+            torque = float(round(self.shaft_torque_limit_nmm[c.name])) if mode == Mode.TORQUE_LIMITED else 0.0
             out.append(encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(mode),
-                              counter=counter))
+                              counter=counter, torque_limit_nmm=torque))
         return out
 
     def _shaft_mode(self, chain: ChainConfig) -> Mode:
@@ -725,7 +732,9 @@ class Controller:
         if self.holding:
             return Mode.HOLD
         rotating = any(m.state == "ROTATING" for m in self._chain_joints[chain.name])  # type: ignore[attr-defined]
-        return Mode.POSITION if rotating else Mode.HOLD
+        if not rotating:
+            return Mode.HOLD
+        return Mode.TORQUE_LIMITED if chain.name in self.shaft_torque_limit_nmm else Mode.POSITION
 
     def event(self, event: str, level: str = "info", **fields: Any) -> None:
         self._events.append({"t": round(self._now_s, 6), "event": event, "level": level, **fields})

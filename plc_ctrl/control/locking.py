@@ -50,6 +50,7 @@ class Locking:
     def __init__(self, ctl: "Controller"):
         self.ctl = ctl
         self._seats: dict[str, _Seat] = {}
+        self.seat_direction: dict[str, int] = {}  # group → which way a seat turns (default +1)
 
     def advance(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float, since_s: float) -> str:
         """One tick of a lock begun with ``lock_group`` at ``since_s``."""
@@ -131,7 +132,8 @@ class Locking:
         limits = AxisLimits(SEAT_SPEED_FRACTION * s.max_speed_rad_s, s.max_accel_rad_s2, s.max_jerk_rad_s3)
         start = ctl.shaft_angle(chain)
         ctl.shaft_cmd_rad[chain.name] = start
-        move = Move(start, start + SEAT_TURN_TEETH * chain.tooth_rad, limits, now_s)
+        direction = self.seat_direction.get(g.name, 1)  # a screw's ring is seated backing off the screw
+        move = Move(start, start + direction * SEAT_TURN_TEETH * chain.tooth_rad, limits, now_s)
         self._seats[g.name] = _Seat(j, move, start, ctl.estimate.q_rad[chain.name][j - 1])
         ctl.event("seating", chain=chain.name, joint=j, group=g.name, state="ROTATING")
 

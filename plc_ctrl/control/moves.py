@@ -61,6 +61,11 @@ class JointMover:
     def group(self) -> TendonGroupConfig:
         return self.chain.group_of_joint(self.move.joint)
 
+    def stops_on_tipping(self) -> bool:
+        """This move itself ends the drive when another group's ring tips (a screw does: the
+        tipping is its reaction); otherwise a ring tipping while this joint is free is a fault."""
+        return False
+
     def blocked_by(self) -> str | None:
         """Why this move may not start now (another group of the chain does not hold), or None."""
         chain, group = self.chain, self.group

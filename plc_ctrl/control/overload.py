@@ -209,7 +209,7 @@ class TendonWatch:
                           f"off (calibration?), and a ring lifted by a load could not be seen")
                 return False
             mover = ctl.mover_on(c.name)
-            if w.tipping and mover is not None:
+            if w.tipping and mover is not None and not mover.stops_on_tipping():
                 ctl.fault(f"chain {c.name!r} group {g.name!r}: ring tipping while joint {mover.move.joint} is "
                           f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
                 return False
@@ -424,3 +424,51 @@ def _greedy_order(st: _Steps, given_fail: Overload) -> tuple[list[JointMove], Ov
         mask |= 1 << i
         left.remove(i)
     return order, None
+
+
+# ---------------------------------------------------------------------------------------------
+# predictive: does a screw's reaction slip a locked joint's teeth? (model/teeth.py)
+
+
+def _pairs_known(known: np.ndarray, f: int) -> np.ndarray:
+    """Per joint j: is ``a_f · a_j`` known — every joint strictly between j and f (0-based) known
+    (a joint's own angle turns nothing about its own axis)."""
+    n = len(known)
+    out = np.ones(n, bool)
+    for j in range(n):
+        lo, hi = (j + 1, f) if j < f else (f + 1, j)
+        out[j] = bool(known[lo:hi].all())
+    return out
+
+
+def screw_slip(chain: ChainConfig, q_rad, known: np.ndarray, tensions_n: dict[str, float], joint: int,
+               torque_nmm: float, safety_factor: float) -> str | None:
+    """Why driving ``joint`` (1-based) to ``torque_nmm`` would slip a locked joint's teeth (the
+    reaction × the safety factor above its tooth hold at its programmed tension), or None. A joint
+    whose reaction depends on an uncertain angle is checked for the worst case (its axis against
+    the screw's: ``2 τ − friction``)."""
+    from plc_ctrl.model.kinematics import joint_axes
+    from plc_ctrl.model.teeth import unit_hold_per_tension_mm, worst_screw_reaction_nmm
+
+    f = joint - 1
+    geometry = _geometry(chain)
+    axes = joint_axes(np.asarray(q_rad, float), geometry.length_mm, geometry.beta_rad)
+    pair_known = _pairs_known(np.asarray(known, bool), f)
+    cos = np.where(pair_known, axes @ axes[f], -1.0)
+    reaction = worst_screw_reaction_nmm(torque_nmm, chain.shaft.friction_nmm, cos)
+    per_n = unit_hold_per_tension_mm(chain.units)
+    tension = _per_joint(chain, tensions_n)
+    hold = per_n * tension
+    bad = safety_factor * reaction > hold
+    bad[f] = False  # the screwing joint is free while it drives (and relocks with the screw at rest)
+    if not bad.any():
+        return None
+    j = int(np.argmax(np.where(bad, safety_factor * reaction - hold, -np.inf)))
+    g = chain.group_of_joint(j + 1)
+    need = safety_factor * reaction[j] / per_n[j]
+    fix = (f"{need:.1f} N would hold it" if need <= g.max_tension_n
+           else f"even max_tension_n {g.max_tension_n:g} N would not (it needs {need:.1f} N): a lower seat torque")
+    how = "" if pair_known[j] else " (an uncertain joint lies between: the worst case, its axis against the screw's)"
+    return (f"the screw's reaction at {torque_nmm:g} N·mm would slip joint {j + 1} (group {g.name!r}): "
+            f"{reaction[j]:.0f} N·mm about its axis{how} × safety {safety_factor:g} against the "
+            f"{hold[j]:.0f} N·mm its teeth hold at {tension[j]:g} N; {fix}")

@@ -36,15 +36,17 @@ JOINT_TRANSITIONS = [
 
 # the phases of one joint move, as children of the goal kinds that move joints
 MOVE_PHASES = ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
+SCREW_PHASES = ["RELEASE", "DRIVE", "LOCK", "VERIFY"]  # a screw: the turn is a torque-limited drive
 # EXECUTING's children, one per goal kind, with their phases (a kind without phases is a leaf).
 # A state name cannot hold the separator, so each is one word: reconfigure and move_joint →
 # RECONFIGURE (absolute targets), reach → REACH (a tool-tip target, by IK), rotate_joint → TURN
-# (a relative turn, allowed on an uncertain joint), stiffness → STIFFNESS, wait → WAIT,
+# (a relative turn, allowed on an uncertain joint), screw → SCREW, stiffness → STIFFNESS, wait → WAIT,
 # set_estimate → ESTIMATE, locate → LOCATE.
 GOAL_STATES: dict[str, list[str]] = {
     "RECONFIGURE": MOVE_PHASES,
     "REACH": MOVE_PHASES,
     "TURN": MOVE_PHASES,
+    "SCREW": SCREW_PHASES,
     "STIFFNESS": [],
     "WAIT": [],
     "ESTIMATE": [],

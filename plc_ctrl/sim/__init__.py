@@ -68,6 +68,7 @@ class SimRobot:
     def _apply_faults(self, now_s: float) -> None:
         for chain in self.chains.values():
             chain.jammed[:] = False
+            chain.tooth_wear[:] = 1.0
         for node in self.nodes.values():
             if isinstance(node, TendonNode):
                 node.stuck = False
@@ -84,6 +85,9 @@ class SimRobot:
                 self.nodes[f.node].stuck = True  # type: ignore[union-attr, index]
             elif f.kind == "jammed_joint":
                 self.chains[f.chain].jammed[f.joint - 1] = True  # type: ignore[index, operator]
+            elif f.kind == "worn_teeth":
+                chain = self.chains[f.chain]  # type: ignore[index]
+                chain.tooth_wear[f.joint - 1] = min(chain.tooth_wear[f.joint - 1], f.value)  # type: ignore[operator]
             elif f.kind == "sensor_bias":
                 node = self.nodes[f.node]  # type: ignore[index]
                 node.sensor_offset[f.signal] = node.sensor_offset.get(f.signal, 0.0) + f.value  # type: ignore[index]

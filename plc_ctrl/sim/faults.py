@@ -10,6 +10,9 @@ Each fault is active on ``[start_s, end_s)``. Kinds:
 - ``hand_turn``     (chain, joint, value): someone turns the joint by ``value`` degrees by hand, once,
                     at ``start_s`` — only if its ring is not meshed then (a locked joint does not
                     give); the motor is back-driven through the shaft.
+- ``worn_teeth``    (chain, joint, value): the joint's teeth hold only ``value`` (0..1) of the torque
+                    the tooth-flank model gives them (worn or chipped flanks: the controller's model
+                    does not know).
 
 Signals: ``tension_n`` or ``position_mm`` (tendon nodes), ``angle_rad`` or ``torque_nmm`` (shaft).
 """
@@ -25,7 +28,7 @@ from plc_ctrl.reader import ConfigError, Reader, short_repr
 if TYPE_CHECKING:
     from . import SimRobot
 
-KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike", "hand_turn")
+KINDS = ("tendon_snap", "stuck_actuator", "jammed_joint", "sensor_bias", "sensor_spike", "hand_turn", "worn_teeth")
 MAX_HAND_TURN_DEG = 3600.0
 MAX_TIME_S = 1e6  # start_s, end_s: about eleven days of simulated time
 MAX_SENSOR_OFFSET = 1e4  # N, mm, rad or N·mm: beyond what any status signal can carry
@@ -59,11 +62,13 @@ def parse_plant_fault(r: Reader) -> PlantFault:
         f["group"] = r.string("group")
     elif kind == "stuck_actuator":
         f["node"] = r.integer("node", lo=1, hi=127)
-    elif kind in ("jammed_joint", "hand_turn"):
+    elif kind in ("jammed_joint", "hand_turn", "worn_teeth"):
         f["chain"] = r.string("chain")
         f["joint"] = r.integer("joint", lo=1, hi=1000)
         if kind == "hand_turn":
             f["value"] = r.number("value", lo=-MAX_HAND_TURN_DEG, hi=MAX_HAND_TURN_DEG)
+        elif kind == "worn_teeth":
+            f["value"] = r.number("value", lo=0.0, hi=1.0)
     else:
         f["node"] = r.integer("node", lo=1, hi=127)
         f["signal"] = r.choice("signal", sorted(SIGNALS), what="signal")

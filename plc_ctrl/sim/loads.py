@@ -10,7 +10,10 @@ axis: a moment about the axis beyond the joint's friction turns it (slip). When 
 the teeth reseat on the nearest tooth — one or more teeth away if it slipped meanwhile.
 
 Screw. A screw attached to a joint resists its rotation with ``run_torque_nmm`` until it has
-turned ``seat_after_rad``, then the torque rises with ``seat_stiffness_nmm_per_rad`` as it seats.
+turned ``seat_after_rad`` in its tightening direction (``tighten``: +1, a right-hand thread driven
+by a positive joint turn; −1 a left-hand one), then the torque rises with
+``seat_stiffness_nmm_per_rad`` as it seats. Turned the other way it resists with its run torque
+only (its thread holds it: a seated screw does not spring back).
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ class Screw:
     run_torque_nmm: float = 5.0
     seat_after_rad: float = 2 * math.pi
     seat_stiffness_nmm_per_rad: float = 100.0
+    tighten: int = 1  # the joint direction that drives it in
 
 
 @dataclass

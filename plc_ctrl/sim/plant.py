@@ -5,6 +5,11 @@
   the ring is beyond its capture window of a tooth: then it perches, tooth tip on tooth tip.
 - The tendon is a linear spring from its group's effective slack position: ``slack_position_mm``
   shortened by the tooth height of each of its perched joints (see ``SimChain.effective_slack_mm``).
+- A meshed ring holds a torque about its axis up to the tooth-flank model's ``M_hold`` at its
+  tension (``plc_ctrl/model/teeth.py``); the shaft's torque and a screw's reaction load every
+  locked joint (``M_j = τ − τ_s a_f·a_j``). Beyond the hold the ring climbs its flanks, the tendon
+  stretching by the lift (the tension rises, and the hold with it); past the crest it drops onto the
+  next tooth: the joint has slipped (``slip_events``).
 - The shaft turns a free joint only when it is its chain's only free joint (the whole distal
   section turns as one body). With no joint free the shaft stalls. With two or more free the
   motion is undetermined: the sim turns the most proximal free joint, deterministically, and
@@ -19,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from plc_ctrl.config import ChainConfig
+from plc_ctrl.model.kinematics import joint_axes
+from plc_ctrl.model.teeth import screw_reaction_nmm, unit_hold_per_tension_mm
 
 from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
 from .nodes import ShaftNode, TendonNode
@@ -59,6 +66,7 @@ class SimChain:
         self.twist_rad = 0.0  # motor angle minus the shaft's far end (which turns with every joint)
         self.snapped = np.zeros(len(cfg.groups), dtype=bool)  # fault injection: tendon broken
         self.jammed = np.zeros(cfg.n_joints, dtype=bool)  # fault injection: joint will not turn
+        self.tooth_wear = np.ones(cfg.n_joints)  # fault injection: fraction of the flank model's hold left
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
         self.geometry = cfg.geometry()
         self.loads: list[ExternalLoad] = []
@@ -70,6 +78,9 @@ class SimChain:
         self._lift_tooth = np.zeros(n, dtype=int)
         self._tooth_height_mm = np.array([u.tooth_height_mm for u in cfg.units])
         self._capture_rad = np.array([u.capture_window_rad for u in cfg.units])
+        self._hold_per_n = unit_hold_per_tension_mm(cfg.units)  # N·mm a meshed ring holds per N of tension
+        self._flank_active = False  # a ring sits up its flanks (off its tooth): re-solve every step
+        self.flank_lift_mm = np.zeros(cfg.n_joints)
         self.perched = np.zeros(n, dtype=bool)
         self.perch_events: list[tuple[float, int, float]] = []  # (t, joint, misalignment rad)
         self.hand_turns: list[tuple[float, int, float]] = []  # (t, joint, rad) turns that took
@@ -161,6 +172,7 @@ class SimChain:
             self.q_rad[newly] = snapped
             self._record_reseats(now_s, newly, was_lifted)
         self.engaged = engaged
+        self._flank_climb(now_s, dt_s)
         self.update_tensions()
         for node in self.tendons.values():
             node.check_limits()
@@ -171,7 +183,7 @@ class SimChain:
         k = sc.torsional_stiffness_nmm_per_rad
         want = self.shaft.wanted_step_rad(dt_s)
         # the motor cannot twist the shaft past its torque limit: it stops short (a stall)
-        max_twist = self.shaft.torque_limit_nmm / k
+        max_twist = self.shaft.active_torque_limit_nmm / k
         twist_try = max(-max_twist, min(max_twist, self.twist_rad + want))
         motor_delta = twist_try - self.twist_rad
         driven = None
@@ -192,9 +204,69 @@ class SimChain:
         self.shaft.angle_rad += motor_delta
         self.shaft.velocity_rad_s = motor_delta / dt_s if dt_s > 0 else 0.0
         self.shaft.torque_nmm = k * self.twist_rad
-        at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
+        at_limit = abs(self.shaft.torque_nmm) >= self.shaft.active_torque_limit_nmm - 1e-9
         self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
         return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
+
+    def screw_torque(self) -> tuple[int | None, float]:
+        """(0-based joint, torque) of the chain's screw: what it resists the shaft with about its
+        joint's axis, signed along +q — the shaft's push in the tightening direction, up to its run
+        torque plus what its seat gives (a seated screw holds no more than it was tightened to)."""
+        for j, screw in self.screws.items():
+            progress = screw.tighten * self.screw_turned_rad.get(j, 0.0)
+            seat = screw.seat_stiffness_nmm_per_rad * max(0.0, progress - screw.seat_after_rad)
+            push = screw.tighten * self.cfg.shaft.torsional_stiffness_nmm_per_rad * self.twist_rad
+            held = min(screw.run_torque_nmm + seat, push) if push > 0 else -min(screw.run_torque_nmm, -push)
+            return j - 1, screw.tighten * held
+        return None, 0.0
+
+    def _flank_climb(self, now_s: float, dt_s: float) -> None:
+        """The tooth-flank model on every meshed ring under the shaft's torque and the screw's.
+
+        Quasi-static: a ring off its tooth by ``δ`` has relaxed the shaft by ``δ`` (its distal part,
+        with the shaft's end, turned) and lifted by ``h |δ| / (p/2)``, raising its tendon's tension
+        by ``k`` × lift. Balance ``M0 − k_s δ = c (T0 + k h |δ| / (p/2))`` gives ``δ``; when that
+        is past the crest the ring is carried over it at the slip rate and drops onto the next
+        tooth. Several rings are solved each as if alone (the shaft's relief is shared in truth)."""
+        k_s = self.cfg.shaft.torsional_stiffness_nmm_per_rad
+        tau = k_s * self.twist_rad
+        f, tau_screw = self.screw_torque()
+        meshed = self.engaged
+        if not meshed.any():
+            self._flank_active = False
+            return
+        t0 = self.group_tensions_n()[self._group_of_joint]
+        c = self._hold_per_n * self.tooth_wear
+        hold0 = c * t0
+        if not self._flank_active and abs(tau) + abs(tau_screw) <= float(np.min(hold0[meshed])):
+            return  # the common case: nothing could climb
+        g = self.geometry
+        drive = screw_reaction_nmm(joint_axes(self.q_rad, g.length_mm, g.beta_rad), f, tau, tau_screw)
+        half = 0.5 * self.tooth_rad
+        centre = np.round(self.q_rad / self.tooth_rad) * self.tooth_rad
+        offset = np.where(meshed, self.q_rad - centre, 0.0)
+        drive0 = drive + k_s * offset  # what the ring would carry back on its tooth
+        k_t = self._stiffness_n_per_mm[self._group_of_joint]
+        excess = np.abs(drive0) - hold0
+        eq = np.sign(drive0) * np.maximum(excess, 0.0) / (k_s + c * k_t * self._tooth_height_mm / half)
+        over = meshed & (np.abs(eq) >= half)
+        new = np.where(meshed, eq, 0.0)
+        if over.any():  # carried over the crest at the slip rate, from where it is
+            step = np.sign(drive0) * SLIP_RATE_RAD_S * dt_s
+            new = np.where(over, offset + step, new)
+        moved = new - offset
+        before = np.round(self.q_rad / self.tooth_rad).astype(int)
+        self.q_rad = np.where(meshed, centre + new, self.q_rad)
+        self.twist_rad -= float(np.sum(moved))
+        after = np.round(self.q_rad / self.tooth_rad).astype(int)
+        for j in np.flatnonzero(meshed & (after != before)):
+            self.slip_events.append((now_s, int(j) + 1, int(after[j] - before[j])))
+        off_now = np.where(meshed, self.q_rad - after * self.tooth_rad, 0.0)
+        lift = self._tooth_height_mm * np.minimum(np.abs(off_now) / half, 1.0)
+        self.flank_lift_mm = lift
+        self._flank_active = bool(np.any(np.abs(off_now) > 1e-12))
+        self._rise_n = self._rise_n + np.bincount(self._group_of_joint, weights=k_t * lift,
+                                                  minlength=len(self._slack_mm))
 
     def turn_by_hand(self, joint: int, delta_rad: float, now_s: float) -> bool:
         """Someone turns a joint: it gives only if its ring is not meshed. The shaft, fixed to the
@@ -220,8 +292,12 @@ class SimChain:
         if screw is None:
             excess = abs(torque_nmm) - friction
             return sign * excess / k_nmm_per_rad if excess > 0 else 0.0
-        turned = abs(self.screw_turned_rad.get(joint, 0.0))
+        # progress along the thread; driven the other way only the run torque resists
+        turned = screw.tighten * self.screw_turned_rad.get(joint, 0.0)
         r0 = friction + screw.run_torque_nmm
+        if sign * screw.tighten < 0:
+            excess = abs(torque_nmm) - r0
+            return sign * excess / k_nmm_per_rad if excess > 0 else 0.0
         excess = abs(torque_nmm) - r0 - screw.seat_stiffness_nmm_per_rad * max(0.0, turned - screw.seat_after_rad)
         if excess <= 0:
             return 0.0

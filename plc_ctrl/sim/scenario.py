@@ -13,7 +13,8 @@ plant:    # plant and sensor faults (plc_ctrl/sim/faults.py)
 loads:    # external forces (plc_ctrl/sim/loads.py), world frame, N
   - {chain: right, force_n: [0, 0, -19.6], unit: 0, profile: [[0.5, 0], [1.0, 1], [3.0, 1], [3.5, 0]]}
 screws:   # a screw on a joint, resisting its rotation
-  - {chain: pipe, joint: 16, run_torque_nmm: 5, seat_after_deg: 360, seat_stiffness_nmm_per_rad: 100}
+  - {chain: pipe, joint: 16, run_torque_nmm: 5, seat_after_deg: 360, seat_stiffness_nmm_per_rad: 100,
+     thread: right}   # right: a positive turn of the joint drives it in (tightens); left: a negative one
 ```
 Every key is checked; errors name the file and key path. Names (groups, nodes, chains, joints,
 and the nodes and frame ids bus faults name) are checked against the robot by ``check_scenario``
@@ -95,6 +96,7 @@ def _read_screw(r: Reader) -> Screw:
         seat_after_rad=math.radians(r.number("seat_after_deg", 360.0, lo=0, hi=MAX_SEAT_DEG)),
         seat_stiffness_nmm_per_rad=r.number("seat_stiffness_nmm_per_rad", 100.0, lo=0,
                                             hi=MAX_SEAT_STIFFNESS_NMM_PER_RAD),
+        tighten=1 if r.choice("thread", ("right", "left"), "right", what="thread") == "right" else -1,
     )
     r.finish()
     return s

@@ -27,10 +27,12 @@ from plc_ctrl.control.goals.kinds import (
     Reach,
     Reconfigure,
     RotateJoint,
+    Screw,
     SetEstimate,
     SetStiffness,
     Wait,
 )
+from plc_ctrl.control.goals.screw import drive_limit_nmm, screw_problem
 from plc_ctrl.control.goals.stiffness import StiffnessError, change_duration_s, check_after, resolve_targets
 from plc_ctrl.control.overload import choose_order
 from plc_ctrl.control.planner import JointMove, PlanError, moves_hold_problem, plan_reconfiguration
@@ -50,6 +52,7 @@ class StepPlan:
     uncertain_after: tuple[int, ...] = ()  # joints uncertain once the step is done
     reach: dict[str, Any] = field(default_factory=dict)  # reach: target, the tip it will reach, error
     chains: dict[str, Any] = field(default_factory=dict)  # a step on several chains: each one's plan
+    screw: dict[str, Any] = field(default_factory=dict)  # screw: the drive's cap
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"where": self.where, "kind": self.kind}
@@ -66,6 +69,8 @@ class StepPlan:
             out["reach"] = self.reach
         if self.chains:
             out["chains"] = self.chains
+        if self.screw:
+            out["screw"] = self.screw
         return out
 
 
@@ -116,6 +121,8 @@ class DryRun:
             return self._moves(kind, goal)
         if isinstance(goal, SetStiffness):
             return self._stiffness(kind, goal)
+        if isinstance(goal, Screw):
+            return self._screw(kind, goal)
         if isinstance(goal, SetEstimate):
             chain = self.cfg.chain(goal.chain)
             for j, q in enumerate(goal.q_rad, start=1):
@@ -202,6 +209,29 @@ class DryRun:
         return StepPlan(goal.where, kind, chain.name, tuple((m.joint, m.delta_teeth) for m in order),
                         uncertain_after=tuple(sorted(self.doubt[chain.name])),
                         reach=reach.as_dict() if isinstance(goal, Reach) else {})
+
+    def _screw(self, kind: str, goal: Screw) -> StepPlan:
+        """The screw's checks: the hold rule for its joint, and its reaction at the drive's cap on
+        every locked joint. Where it relocks is known only at run time: the dry run keeps the
+        joint's tooth (so later absolute steps on that joint are planned from there)."""
+        chain = self.cfg.chain(goal.chain)
+        group = chain.group_of_joint(goal.joint)
+        probe = JointMove(chain.name, goal.joint, group.name, self.teeth[chain.name][goal.joint - 1], 1, chain.teeth)
+        why = moves_hold_problem(chain, [probe], self.tension)
+        if why:
+            raise PlanError(why)
+        known = np.array([j not in self.doubt[chain.name] or chain.name in self.located
+                          for j in range(1, chain.n_joints + 1)])
+        numeric = {k: (0.0 if v == SLACK else float(v)) for k, v in self.tension.items()}
+        why = screw_problem(chain, goal, self._q_rad(chain.name), known, numeric, self.cfg.safety.overload_safety_factor)
+        if why:
+            raise PlanError(why)
+        self._load_needs_known(chain.name)
+        limit = drive_limit_nmm(chain, goal.seat_torque_nmm)
+        return StepPlan(goal.where, kind, chain.name, uncertain_after=tuple(sorted(self.doubt[chain.name])),
+                        screw={"joint": goal.joint, "direction": goal.direction, "max_turns": goal.max_turns,
+                               "seat_torque_nmm": goal.seat_torque_nmm, "drive_limit_nmm": round(limit, 3),
+                               "tooth_after": "known at run time"})
 
     def _stiffness(self, kind: str, goal: SetStiffness) -> StepPlan:
         chain = self.cfg.chain(goal.chain)

@@ -25,6 +25,7 @@ from plc_ctrl.control.goals.kinds import (
     Reach,
     Reconfigure,
     RotateJoint,
+    Screw,
     SetEstimate,
     SetStiffness,
     Wait,
@@ -146,6 +147,25 @@ def _rotate_joint(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
     return RotateJoint(chain.name, joint, round(k) * chain.tooth_rad, where, read_load(s, cfg, chain))
 
 
+MAX_SCREW_TURNS = 50.0
+
+
+def _screw(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
+    chain = read_chain(s, cfg)
+    joint = s.integer("joint", lo=1, hi=chain.n_joints)
+    direction = s.choice("direction", ("tighten", "loosen"), what="direction")
+    turns = s.number("max_turns", lo=0, lo_open=True, hi=MAX_SCREW_TURNS)
+    seat = s.number("seat_torque_nmm", lo=0, lo_open=True, hi=100_000)
+    shaft = chain.shaft
+    if seat > shaft.torque_limit_nmm:
+        s.fail(f"{seat:g} N·mm is above the shaft torque_limit_nmm of chain {chain.name!r} ({shaft.torque_limit_nmm:g}): "
+               f"the drive never exceeds its configured limit", "seat_torque_nmm")
+    if seat <= 2.0 * shaft.friction_nmm:
+        s.fail(f"{seat:g} N·mm is within twice the shaft's friction ({shaft.friction_nmm:g} N·mm): a joint turning "
+               f"stiffly would read as seated", "seat_torque_nmm")
+    return Screw(chain.name, joint, direction, turns, seat, where, read_load(s, cfg, chain))
+
+
 def _wait(s: _Reader, cfg: RobotConfig, where: str) -> Goal:
     seconds = s.number("seconds", lo=0, hi=3600)
     chain = cfg.chains[0] if len(cfg.chains) == 1 else None
@@ -217,6 +237,7 @@ STEP_KINDS: dict[str, Callable[[_Reader, RobotConfig, str], Goal]] = {
     "reach": _reach,
     "move_joint": _move_joint,
     "rotate_joint": _rotate_joint,
+    "screw": _screw,
     "wait": _wait,
     "stiffness": _stiffness,
     "set_estimate": _set_estimate,

@@ -79,6 +79,25 @@ class Reach:
 
 
 @dataclass(frozen=True)
+class Screw:
+    """Drive a joint through the shaft, torque-limited, until a screw on it seats
+    (``tighten``: a positive joint turn drives it in) or ``max_turns`` pass; then relock it on the
+    nearest tooth. ``loosen`` backs it out ``max_turns`` (stuck at the seat torque: failed)."""
+
+    chain: str
+    joint: int
+    direction: str  # tighten | loosen
+    max_turns: float
+    seat_torque_nmm: float
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+
+    @property
+    def sign(self) -> int:
+        return 1 if self.direction == "tighten" else -1
+
+
+@dataclass(frozen=True)
 class OnChains:
     """One step on several chains (``reconfigure`` or ``reach`` with ``chains:``): each chain has
     its own shaft and tendons, so their plans run at the same time."""
@@ -144,7 +163,7 @@ class Locate:
     load: LoadChange = KEEP_LOAD
 
 
-Goal = Union[Reconfigure, MoveJoint, RotateJoint, Reach, OnChains, Wait, SetStiffness, SetEstimate, Locate]
+Goal = Union[Reconfigure, MoveJoint, RotateJoint, Reach, Screw, OnChains, Wait, SetStiffness, SetEstimate, Locate]
 
 
 def goal_kind(goal: object) -> str:

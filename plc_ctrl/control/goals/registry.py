@@ -5,8 +5,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .estimate_goals import LocateExecutor, SetEstimateExecutor
-from .kinds import Locate, MoveJoint, OnChains, Reach, Reconfigure, RotateJoint, SetEstimate, SetStiffness, Wait
+from .kinds import Locate, MoveJoint, OnChains, Reach, Reconfigure, RotateJoint, Screw, SetEstimate, SetStiffness, Wait
 from .reconfigure import ReachExecutor, ReconfigureExecutor, TurnExecutor, _executor_state
+from .screw import ScrewExecutor
 from .stiffness import StiffnessExecutor
 from .wait import WaitExecutor
 
@@ -19,6 +20,7 @@ EXECUTORS: dict[type, type] = {
     MoveJoint: ReconfigureExecutor,
     Reach: ReachExecutor,
     RotateJoint: TurnExecutor,
+    Screw: ScrewExecutor,
     SetStiffness: StiffnessExecutor,
     Wait: WaitExecutor,
     SetEstimate: SetEstimateExecutor,
