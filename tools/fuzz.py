@@ -7,8 +7,14 @@ Targets — the same strategies and properties tests/test_fuzz_inputs.py runs br
 - ``config``:   the shipped configs as data, mutated (values replaced by hostile ones, keys dropped
                 or added), parsed both as data and through YAML text; an accepted one builds the
                 Controller and the simulator and runs a few ticks.
-- ``task``:     tasks in today's format (reconfigure, move_joint, wait), generated and mutated,
-                through YAML text, against a shipped config.
+- ``task``:     tasks of every step kind (reconfigure, move_joint, rotate_joint, wait, stiffness
+                with numbers, presets, slack, auto, groups or joints, set_estimate with nulls,
+                locate; ``load:`` on any step, a mapping or ``none``), generated for a shipped
+                config and mutated, through YAML text or as data, into ``parse_task``: accepted,
+                or refused with one line naming the file and a key path.
+- ``task_run``: such tasks unmutated; an accepted one's goals run in lockstep on the simulator
+                for a few simulated seconds: no "internal error" fault, and the invariants
+                hold on every tick (until a set_estimate or locate: the robot believes those).
 - ``scenario``: shipped and generated scenarios, mutated, checked against a shipped config; an
                 accepted one drives the simulator at the times it names.
 - ``frames``:   random CAN frames (any id, any length, real ids with garbage payloads) mixed into
@@ -21,7 +27,8 @@ faults with "internal error".
     python tools/fuzz.py [--examples 2000] [--target config ...] [--seed 1]
 
 prints ``{"seed", "examples", "targets": {name: {"examples", "accepted", "refused", "s",
-"failure"}}}`` and exits 1 if any target found a failure (its shrunk example is in "failure").
+"failure", "example"}}}`` and exits 1 if any target found a failure ("example" is the shrunk
+input that shows it).
 """
 
 from __future__ import annotations
@@ -30,11 +37,13 @@ import argparse
 import copy
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import yaml
 from hypothesis import HealthCheck, Verbosity, given, seed, settings
 from hypothesis import strategies as st
@@ -42,12 +51,15 @@ from hypothesis import strategies as st
 import firmware_protocol as fp
 from firmware_protocol import Frame
 from plc_ctrl.busload import check_bus_budget
-from plc_ctrl.config import ConfigError, RobotConfig, load_config, parse_config
+from plc_ctrl.config import RESERVED_TENSIONS, ChainConfig, ConfigError, RobotConfig, load_config, parse_config
 from plc_ctrl.control.controller import Controller, MoveJoint
+from plc_ctrl.model.kinematics import chain_fk
 from plc_ctrl.reader import MAX_MESSAGE, parse_yaml, parse_yaml_bytes
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import SimRobot
+from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.scenario import apply_to_sim, check_scenario, parse_scenario
-from plc_ctrl.tasks import parse_task
+from plc_ctrl.tasks import STEP_KINDS, parse_task
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "config"
@@ -138,32 +150,117 @@ def mutated(draw, base: Any, max_changes: int = 3) -> Any:
     return data
 
 
-def tooth_angles(teeth: int):
+def always(valid, odds: int = 0):
+    """``valid``: the counterpart of ``mostly`` for inputs meant to pass the schema."""
+    return valid
+
+
+def tooth_angles(teeth: int, m=mostly):
     tooth = 360.0 / teeth
-    return mostly(st.integers(-2 * teeth, 2 * teeth).map(lambda k: k * tooth), odds=20)
+    return m(st.integers(-2 * teeth, 2 * teeth).map(lambda k: k * tooth), odds=20)
+
+
+def _tip_near(cfg: RobotConfig, chain_name: str, teeth: list[int], noise_mm: float) -> list[float]:
+    """The tool tip of a tooth configuration (what a measured tip would read), nudged."""
+    chain = cfg.chain(chain_name)
+    _, p = chain_fk(np.asarray(teeth) * chain.tooth_rad, [u.length_mm for u in chain.units],
+                    [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
+    return [round(float(x) + noise_mm, 4) for x in p]
 
 
 @st.composite
-def task_data(draw, cfg: RobotConfig) -> dict:
-    """A task in today's format: steps reconfigure / move_joint / wait (and the odd unknown one)."""
-    chain = draw(st.sampled_from(cfg.chains))
-    steps = []
-    for _ in range(draw(st.integers(0, 4))):
-        kind = draw(mostly(st.sampled_from(["reconfigure", "move_joint", "move_joint", "wait"]), odds=30))
-        body: dict[str, Any] = {}
-        if kind in ("reconfigure", "move_joint") and (len(cfg.chains) > 1 or draw(st.booleans())):
-            body["chain"] = draw(mostly(st.sampled_from([c.name for c in cfg.chains])))
-        if kind == "reconfigure":
-            n = draw(mostly(st.just(chain.n_joints), odds=10).filter(lambda x: isinstance(x, int)))
-            body["q_deg"] = draw(st.lists(tooth_angles(chain.teeth), min_size=min(max(n, 0), 50),
-                                          max_size=min(max(n, 0), 50)))
-        elif kind == "move_joint":
-            body["joint"] = draw(mostly(st.integers(1, chain.n_joints), odds=12))
-            body["q_deg"] = draw(tooth_angles(chain.teeth))
+def load_change(draw, cfg: RobotConfig, chain: ChainConfig, named: bool, m=mostly) -> Any:
+    """A step's ``load:``: ``none`` (or null), or a force at a unit, naming the chain when it must."""
+    if draw(st.integers(0, 3)) == 0:
+        return draw(st.sampled_from([None, "none"]))
+    force = st.lists(st.floats(-12, 12).map(lambda x: round(x, 2)), min_size=3, max_size=3)
+    body: dict[str, Any] = {"force_n": draw(m(force, odds=12))}
+    if named or draw(st.booleans()):
+        body["chain"] = draw(m(st.just(chain.name), odds=15))
+    if draw(st.booleans()):
+        body["unit"] = draw(m(st.integers(0, chain.n_joints), odds=12))
+    if draw(st.integers(0, 3)) == 0:
+        body["offset_mm"] = draw(m(st.lists(st.floats(-30, 30), min_size=3, max_size=3), odds=12))
+    return body
+
+
+def _tension(cfg: RobotConfig, chain: ChainConfig, m=mostly):
+    lo = max(g.engage_tension_n for g in chain.groups)
+    hi = min(g.max_tension_n for g in chain.groups)
+    words = [name for name, _ in cfg.stiffness_presets_n] + list(RESERVED_TENSIONS)
+    valid = st.one_of(st.sampled_from(words), st.floats(lo, hi).map(lambda x: round(x, 1)), st.integers(int(lo), int(hi)))
+    if m is always:
+        return valid
+    return mostly(st.one_of(valid, st.sampled_from(["stiff", "Soft", "0"])), odds=15)
+
+
+def _step_body(draw, cfg: RobotConfig, chain: ChainConfig, kind: str, m=mostly) -> dict[str, Any]:
+    """The fields of one step of ``kind`` on ``chain``: valid, now and then hostile (``m``: ``mostly``),
+    or valid only (``m``: ``always``)."""
+    tooth = 360.0 / chain.teeth
+    body: dict[str, Any] = {}
+    if kind != "wait" and (len(cfg.chains) > 1 or draw(st.booleans())):
+        body["chain"] = draw(m(st.just(chain.name), odds=15))
+    if kind in ("reconfigure", "set_estimate"):
+        n = draw(m(st.just(chain.n_joints), odds=10).filter(lambda x: isinstance(x, int) and not isinstance(x, bool)))
+        angle = tooth_angles(chain.teeth, m)
+        if kind == "set_estimate":  # null: leave that joint as it is
+            angle = st.one_of(angle, st.none())
+        size = min(max(n, 0), 50)
+        body["q_deg"] = draw(st.lists(angle, min_size=size, max_size=size))
+    elif kind in ("move_joint", "rotate_joint"):
+        body["joint"] = draw(m(st.integers(1, chain.n_joints), odds=12))
+        if kind == "move_joint":
+            body["q_deg"] = draw(tooth_angles(chain.teeth, m))
         else:
-            body["seconds"] = draw(mostly(st.floats(0, 5)))
-        steps.append({kind: body} if isinstance(kind, str) else kind)
-    return draw(mutated({"name": "fuzz", "steps": steps}, max_changes=draw(st.sampled_from([0, 0, 1, 2]))))
+            turns = st.integers(-3 * chain.teeth, 3 * chain.teeth).map(lambda k: k * tooth)
+            body["delta_deg"] = draw(m(turns, odds=12))
+    elif kind == "wait":
+        body["seconds"] = draw(m(st.floats(0, 2).map(lambda x: round(x, 3))))
+    elif kind == "stiffness":
+        pick = draw(st.sampled_from(["all", "groups", "joints"]))
+        least = 0 if m is mostly else 1
+        if pick == "groups":
+            names = m(st.sampled_from([g.name for g in chain.groups]), odds=15)
+            body["groups"] = draw(st.lists(names, min_size=least, max_size=3))
+        elif pick == "joints":
+            body["joints"] = draw(st.lists(m(st.integers(1, chain.n_joints), odds=15), min_size=least, max_size=3))
+        body["tension_n"] = draw(_tension(cfg, chain, m))
+    elif kind == "locate":
+        teeth = draw(st.lists(st.integers(0, chain.teeth - 1), min_size=chain.n_joints, max_size=chain.n_joints))
+        body["tip_mm"] = draw(m(st.floats(-0.5, 0.5).map(lambda d: _tip_near(cfg, chain.name, teeth, d)), odds=10))
+        if draw(st.booleans()):
+            body["tolerance_mm"] = draw(m(st.floats(0.1, 5)))
+    if draw(st.integers(0, 3)) == 0:
+        body["load"] = draw(load_change(cfg, chain, kind == "wait" and len(cfg.chains) > 1, m))
+    return body
+
+
+STEP_WEIGHTS = ["reconfigure", "move_joint", "move_joint", "rotate_joint", "rotate_joint", "wait", "stiffness",
+                "stiffness", "set_estimate", "locate"]
+assert set(STEP_WEIGHTS) == set(STEP_KINDS), "every step kind of the task format is fuzzed"
+
+
+@st.composite
+def task_data(draw, cfg: RobotConfig, hostile: bool = True) -> dict:
+    """A task of every step kind the format has (reconfigure, move_joint, rotate_joint, wait,
+    stiffness, set_estimate, locate; ``load:`` on any), generated for ``cfg`` and, when
+    ``hostile``, mutated (and the odd unknown step)."""
+    steps = []
+    for _ in range(draw(st.integers(0 if hostile else 1, 4))):
+        chain = draw(st.sampled_from(cfg.chains))
+        kind = draw(mostly(st.sampled_from(STEP_WEIGHTS), odds=30) if hostile else st.sampled_from(STEP_WEIGHTS))
+        if not isinstance(kind, str) or kind not in STEP_KINDS:
+            steps.append({kind: {}} if isinstance(kind, str) else kind)
+            continue
+        body = _step_body(draw, cfg, chain, kind, mostly if hostile else always)
+        steps.append({kind: body if body or draw(st.booleans()) else None})
+    data = {"name": "fuzz", "steps": steps}
+    if draw(st.integers(0, 5)) == 0:
+        data["description"] = draw(st.text(max_size=20))
+    if not hostile:
+        return data
+    return draw(mutated(data, max_changes=draw(st.sampled_from([0, 0, 1, 2]))))
 
 
 def window():
@@ -290,10 +387,80 @@ def yaml_bytes_property(tally: Tally, kind: str, data: bytes, cfg: RobotConfig) 
     accepted_or_refused(tally, parse)
 
 
-def task_property(tally: Tally, cfg: RobotConfig, data: Any) -> None:
-    # through YAML text, as task files come (the loader refuses integers no float can hold)
-    accepted_or_refused(tally, lambda: parse_task(parse_yaml(yaml.safe_dump(data, allow_unicode=True), NAME),
-                                                  cfg, NAME))
+KEY_PATH = re.compile(r"(\(top level\)|[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*): \S")
+
+
+def check_task_refusal(e: ConfigError, name: str = NAME) -> None:
+    """A task refusal: one line naming the file, then the key path of what is wrong."""
+    check_refusal(e, name)
+    rest = str(e)[len(name) + 2:]
+    assert str(e).startswith(f"{name}: ") and KEY_PATH.match(rest), f"no key path after the file: {str(e)!r}"
+
+
+def read_task(tally: Tally, cfg: RobotConfig, data: Any, through_text: bool):
+    """``parse_task`` on ``data`` (through YAML text, as task files come, or as data, as an API
+    payload would): the Task, or None when refused in one line with a key path."""
+    if through_text:
+        try:  # the loader refuses, e.g., integers no float can hold: its line names the file and line
+            data = parse_yaml(yaml.safe_dump(data, allow_unicode=True), NAME)
+        except ConfigError as e:
+            check_refusal(e)
+            tally.refused += 1
+            return None
+    try:
+        task = parse_task(data, cfg, NAME)
+    except ConfigError as e:  # TaskError is one; anything else escaping is a finding
+        check_task_refusal(e)
+        tally.refused += 1
+        return None
+    tally.accepted += 1
+    return task
+
+
+def task_property(tally: Tally, cfg: RobotConfig, data: Any, through_text: bool = True) -> None:
+    read_task(tally, cfg, data, through_text)
+
+
+TASK_RUN_S = 3.0  # of simulated time after start-up: a move or two, then the run is cut short
+
+
+class CheckUntilTold:
+    """The invariants on every tick — until an operator statement (set_estimate, locate) has run:
+    a fuzzed one says what it likes, and the robot believes it, as it must."""
+
+    TOLD = ("set_estimate", "locate")
+
+    def __init__(self, cfg: RobotConfig):
+        self.checker = InvariantChecker(cfg)
+        self.told = False
+
+    def __call__(self, session: Session, now_s: float, frames_out) -> None:
+        if not self.told:
+            self.told = any(g["kind"] in self.TOLD for g in session.controller.goal_records)
+        if not self.told:
+            self.checker(session, now_s, frames_out)
+
+
+def run_task_goals(cfg: RobotConfig, goals, max_sim_s: float) -> dict[str, Any]:
+    """A task's goals in lockstep on the simulator for at most ``max_sim_s`` of simulated time,
+    the invariants checked on every tick (up to an operator statement)."""
+    session = Session(cfg, SessionOptions())
+    session.hooks.append(CheckUntilTold(cfg))
+    session.submit(list(goals))
+    try:
+        return run_lockstep(session, max_sim_s)
+    finally:
+        session.close()
+
+
+def task_run_property(tally: Tally, cfg: RobotConfig, data: Any) -> None:
+    """An accepted task's goals, run: the invariants hold and the robot never faults with
+    "internal error" (a goal the dry run let through that an executor cannot handle)."""
+    task = read_task(tally, cfg, data, through_text=False)
+    if task is None:
+        return
+    r = run_task_goals(cfg, task.goals, TASK_RUN_S)
+    assert not str(r["fault"]).startswith("internal error"), f"{r['fault']} (goals {task.goals})"
 
 
 def scenario_property(tally: Tally, cfg: RobotConfig, data: Any) -> None:
@@ -357,34 +524,46 @@ TARGETS: dict[str, tuple[Any, Callable[..., None]]] = {
         lambda k: st.tuples(st.just(k[0]), mutated_bytes(k[1]), st.just(CONFIGS[k[2]]))), yaml_bytes_property),
     "config": (st.tuples(st.sampled_from(sorted(CONFIG_DATA)).flatmap(lambda n: mutated(CONFIG_DATA[n])),
                          st.booleans()), config_property),
-    "task": (configs.flatmap(lambda c: st.tuples(st.just(c), task_data(c))), task_property),
+    "task": (configs.flatmap(lambda c: st.tuples(st.just(c), task_data(c), st.booleans())), task_property),
+    "task_run": (configs.flatmap(lambda c: st.tuples(st.just(c), task_data(c, hostile=False))), task_run_property),
     "scenario": (configs.flatmap(lambda c: st.tuples(st.just(c), scenario_data(c))), scenario_property),
     "frames": (configs.flatmap(lambda c: st.tuples(st.just(c), st.lists(
         st.tuples(st.integers(0, 10_000), st.integers(0, 100), frames_for(c)), max_size=80))), frames_property),
 }
 
 
+def show_example(args: tuple) -> str:
+    """A failing example, short: a config by its name, the rest as repr."""
+    return ", ".join(f"<config {a.name}>" if isinstance(a, RobotConfig) else repr(a) for a in args)[:4000]
+
+
 def run_target(name: str, examples: int, seed_value: int | None = None) -> dict[str, Any]:
     strategy, prop = TARGETS[name]
     tally = Tally()
+    failing: list[tuple] = []  # hypothesis runs the shrunk example last
 
     @settings(max_examples=examples, deadline=None, database=None, verbosity=Verbosity.quiet,
               suppress_health_check=list(HealthCheck))
     @given(strategy)
     def property_test(args):
-        prop(tally, *args)
+        try:
+            prop(tally, *args)
+        except Exception:
+            failing.append(args)
+            raise
 
     if seed_value is not None:
         property_test = seed(seed_value)(property_test)
     t0 = time.perf_counter()
-    failure = None
+    failure = example = None
     try:
         property_test()
     except Exception as e:  # the shrunk counterexample: report it, do not crash the run
         notes = "; ".join(getattr(e, "__notes__", []))
         failure = f"{type(e).__name__}: {str(e)[:500]}" + (f" ({notes[:2000]})" if notes else "")
+        example = show_example(failing[-1]) if failing else None
     return {"examples": tally.accepted + tally.refused, "accepted": tally.accepted, "refused": tally.refused,
-            "s": round(time.perf_counter() - t0, 2), "failure": failure}
+            "s": round(time.perf_counter() - t0, 2), "failure": failure, "example": example}
 
 
 def main(argv: list[str] | None = None) -> int:
