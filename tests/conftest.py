@@ -17,6 +17,18 @@ def config_path(name: str) -> Path:
     return CONFIG_DIR / name
 
 
+def load_tool(name: str):
+    """A script of tools/ as a module (they are not a package): ``load_tool("fuzz")``."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location(f"plc_tools_{name}", ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def lockstep(cfg: RobotConfig, goals, *, check=True, hooks=(), max_sim_s=120.0, **opts):
     session = Session(cfg, SessionOptions(**opts))
     checker = InvariantChecker(cfg)

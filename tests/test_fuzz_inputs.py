@@ -1,37 +1,26 @@
 """Property-based fuzzing in the suite: the strategies and properties of tools/fuzz.py, briefly.
 
-Mutated configs, tasks, scenarios and YAML bytes go through the loaders; random CAN frames go
-into Controller.step while a move runs. Every input is accepted or refused with one line
-(ConfigError, <= 300 characters, naming the input); nothing else escapes; the Controller never
-faults with "internal error". A fixed seed per target keeps the suite reproducible; long random
-runs: ``python tools/fuzz.py --examples 20000``.
+Mutated configs, tasks (every step kind, ``load:`` on any), scenarios and YAML bytes go through
+the loaders; accepted tasks run on the simulator for a few seconds; random CAN frames go into
+Controller.step while a move runs. Every input is accepted or refused with one line
+(ConfigError, <= 300 characters, naming the input; a task's also its key path); nothing else
+escapes; the Controller never faults with "internal error". A fixed seed per target keeps the
+suite reproducible; long random runs: ``python tools/fuzz.py --examples 20000``.
 """
 
 from __future__ import annotations
-
-import importlib.util
-import sys
 
 import pytest
 from hypothesis import strategies as st
 
 from plc_ctrl.config import ConfigError
 
-from .conftest import ROOT
+from .conftest import load_tool
 
-
-def _load_fuzz():
-    spec = importlib.util.spec_from_file_location("plc_tools_fuzz", ROOT / "tools" / "fuzz.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-fuzz = _load_fuzz()
+fuzz = load_tool("fuzz")
 
 # examples per target: a few seconds each on this machine
-BUDGET = {"yaml": 200, "config": 150, "task": 200, "scenario": 120, "frames": 25}
+BUDGET = {"yaml": 200, "config": 150, "task": 250, "task_run": 20, "scenario": 120, "frames": 25}
 
 
 @pytest.mark.parametrize("target", sorted(BUDGET))
@@ -82,3 +71,32 @@ def test_task_data_angles_out_of_any_range_are_refused(q_deg):
     cfg = load_config(config_path("five_unit_arm.yaml"))
     with pytest.raises(ConfigError, match=r"^t.yaml: steps\[0\].move_joint.q_deg: must be"):
         parse_task({"name": "x", "steps": [{"move_joint": {"joint": 1, "q_deg": q_deg}}]}, cfg, "t.yaml")
+
+
+def test_a_task_refusal_must_name_a_key_path():
+    fuzz.check_task_refusal(ConfigError("fuzz.yaml: steps[2].stiffness.groups[0]: no such group"))
+    fuzz.check_task_refusal(ConfigError("fuzz.yaml: (top level): must be a mapping, got nothing"))
+    with pytest.raises(AssertionError, match="no key path"):
+        fuzz.check_task_refusal(ConfigError("fuzz.yaml: something is wrong somewhere"))
+
+
+def test_task_strategy_draws_every_step_kind_and_load_form():
+    from hypothesis import HealthCheck, given, settings
+
+    from plc_ctrl.tasks import STEP_KINDS
+
+    seen: set[str] = set()
+    loads: set[str] = set()
+
+    @settings(max_examples=150, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(fuzz.configs.flatmap(lambda c: fuzz.task_data(c, hostile=False)))
+    def draw(data):
+        for step in data["steps"]:
+            (kind, body), = step.items()
+            seen.add(kind)
+            if body and "load" in body:
+                loads.add("mapping" if isinstance(body["load"], dict) else repr(body["load"]))
+
+    draw()
+    assert seen == set(STEP_KINDS)
+    assert loads == {"mapping", "None", "'none'"}

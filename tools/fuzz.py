@@ -421,7 +421,7 @@ def task_property(tally: Tally, cfg: RobotConfig, data: Any, through_text: bool 
     read_task(tally, cfg, data, through_text)
 
 
-TASK_RUN_S = 3.0  # of simulated time after start-up: a move or two, then the run is cut short
+TASK_RUN_S = 2.0  # of simulated time: start-up, a move or so, then the run is cut short
 
 
 class CheckUntilTold:

@@ -539,12 +539,22 @@ class SoakFailure(Exception):
     pass
 
 
-def soak(config: str | Path, ticks: int, seed: int, progress: bool = False) -> dict[str, Any]:
-    """One robot's soak; its report."""
+def kept_lengths(s: Soak) -> dict[str, int]:
+    """Lengths of what the controller and simulator keep for the whole run (what can grow)."""
+    c, sim = s.c, s.session.sim
+    return {"goal_records": len(c.goal_records), "robot_history": len(c.robot.history),
+            "joint_history": sum(len(m.history) for m in c.joints.values()),
+            **{f"sim_{k}": sum(len(getattr(ch, k)) for ch in sim.chains.values())
+               for k in ("slip_events", "perch_events", "ambiguous_events")}}
+
+
+def soak(config: str | Path, ticks: int, seed: int, progress: bool = False, hooks=()) -> dict[str, Any]:
+    """One robot's soak; its report. ``hooks``: more tick hooks (tests: a world changed unseen)."""
     cfg = load_config(config if Path(config).exists() else CONFIG_DIR / config)
     rss_start = rss_kb()
     wall0 = time.perf_counter()
     s = Soak(cfg, seed)
+    s.session.hooks.extend(hooks)
     failure = None
     rss_warm = None
     try:
@@ -601,6 +611,7 @@ def soak(config: str | Path, ticks: int, seed: int, progress: bool = False) -> d
                                                     "goal_refused", "implausible_sample") if s.events.counts[k]},
         "state_at_end": state_at_end,
         "rss_kb": {"start": rss_start, "warm": rss_warm, "end": rss_kb()},
+        "kept": kept_lengths(s),
         "wall_s": round(wall, 2),
         "ticks_per_s": round(s.k / wall) if wall > 0 else None,
         "failure": failure,
