@@ -1,4 +1,5 @@
-"""plc: model commands (fk, ik, stiffness, workspace), bus budget, task checks, state diagrams.
+"""plc: model commands (fk, ik, stiffness, workspace), bus budget, task checks, state diagrams,
+the robot's DBC, replay of a recording, and the client of a running plcd (status, submit, …).
 
 Every subcommand takes ``--config``; ``--chain`` may be left out when the config has one chain.
 Bad input prints one line naming what and where on stderr and exits 2.
@@ -11,15 +12,18 @@ import json
 import sys
 from pathlib import Path
 
-from plc_ctrl.config import ConfigError, load_config
+from plc_ctrl import client
 
 
 def load_chain(config_path: str, chain: str | None):
     """config file + optional chain name → plc_ctrl.model.ChainGeometry (ConfigError if bad)."""
+    from plc_ctrl.config import load_config
+
     return load_config(config_path).chain(chain).geometry()
 
 
 def _cmd_check_task(args: argparse.Namespace) -> int:
+    from plc_ctrl.config import ConfigError, load_config
     from plc_ctrl.io.journal import JournalError
     from plc_ctrl.runtime import starting_estimate
     from plc_ctrl.tasks import load_task
@@ -56,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="plc", description="PLC robot tools: models, bus budget, task checks")
     sub = p.add_subparsers(dest="command", required=True)
     model_cli.register(sub, load_chain)
+    client.register(sub)
+    client.extend_locate(sub.choices["locate"])
     busload.register(sub)
     experiments.register(sub)
     diagram.register(sub)
@@ -65,10 +71,56 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument("--state-dir", type=Path, help="dry-run from this plcd state directory's journal (its doubts too)")
     ct.add_argument("--json", action="store_true")
     ct.set_defaults(func=_cmd_check_task)
+    d = sub.add_parser("dbc", help="the DBC with every node's frames of a robot (for cantools decode of a recording)")
+    d.add_argument("--config", required=True)
+    d.add_argument("--out", metavar="FILE", help="write it here (default: standard output)")
+    d.set_defaults(func=_cmd_dbc)
+    r = sub.add_parser("replay", help="rerun a plcd --record directory through a fresh controller; the first tick that differs")
+    r.add_argument("dir", type=Path)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=_cmd_replay)
     return p
 
 
+def _cmd_dbc(args: argparse.Namespace) -> int:
+    from plc_ctrl.config import load_config
+    from plc_ctrl.robot_dbc import robot_dbc
+
+    text = robot_dbc(load_config(args.config))
+    if not args.out:
+        sys.stdout.write(text)
+        return 0
+    try:
+        Path(args.out).write_text(text, encoding="utf-8")
+    except OSError as e:
+        print(f"plc dbc: --out {args.out}: cannot write: {e.strerror or e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from plc_ctrl.replay import replay
+
+    r = replay(args.dir)  # a ReplayError is a ConfigError: one line, exit 2
+    if args.json:
+        print(json.dumps(r))
+    elif r["differs"] is None:
+        print(f"{args.dir}: {r['ticks']} ticks replayed, every outbound frame as recorded "
+              f"({r['frames_in']} frames in, {r['frames_out']} out)")
+    else:
+        d = r["differs"]
+        print(f"{args.dir}: tick {d['tick']} (t={d['t']:.6f} s) differs from frame {d['first_frame']} on:\n"
+              f"  recorded {' '.join(d['recorded'][d['first_frame']:][:4])}\n"
+              f"  replayed {' '.join(d['replayed'][d['first_frame']:][:4])}")
+    return 0 if r["differs"] is None else 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if client.wants_client(argv):  # a running plcd's client: stdlib only, so it starts at once
+        return client.main(argv)
+    from plc_ctrl.config import ConfigError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from plc_ctrl.config import ConfigError, load_config
-from plc_ctrl.io.eventlog import EventLog
+from plc_ctrl.io.eventlog import EventLog, session_start_record
 from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
 from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
+from plc_ctrl.services import ServiceOptions, start_services
 from plc_ctrl.signals import Signals
 from plc_ctrl.tasks import Task, load_task
 
@@ -52,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="with --sim --run: run on the wall clock, not lockstep")
     p.add_argument("--duration-s", type=float, help="real-time mode: stop by itself after this long")
     p.add_argument("--max-sim-s", type=float, default=600.0, help="lockstep: give up after this much virtual time")
+    p.add_argument("--socket", type=Path, help="serve the API here (default in real time: STATE_DIR/plcd.sock)")
+    p.add_argument("--record", metavar="DIR", type=Path,
+                   help="record the bus (DIR/can.log, candump format) and telemetry (DIR/telemetry.mcap)")
     return p
 
 
@@ -85,7 +89,8 @@ async def _sleep_until(deadline: float) -> None:
         pass
 
 
-async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None) -> LoopTiming:
+async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None,
+                       services: ServiceOptions | None = None) -> LoopTiming:
     c = session.controller
     period = session.cfg.period_s
     timing = LoopTiming(period)
@@ -96,6 +101,8 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
         signals.stops += 1
         c.request_stop()
         session._log({"t": time.monotonic() - t0, "event": "signal", "level": "info", "count": signals.stops})
+        if signals.stops > 1:
+            _say_still_stopping(session)
 
     def on_clear() -> None:
         signals.clears += 1
@@ -112,6 +119,7 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
         loop.add_signal_handler(sig, on_signal)
     loop.add_signal_handler(signal.SIGUSR1, on_clear)
     t0 = time.monotonic()
+    beside = await start_services(session, timing, services)  # the API, systemd: beside the tick, never in it
     k = 0
     fault_since: float | None = None
     try:
@@ -126,8 +134,8 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
             if c.state == "STOPPED":
                 break
             if c.state == "FAULT":
-                if signals.stops:
-                    break
+                if signals.stops or (duration_s is not None and woke - t0 >= duration_s):
+                    break  # a held robot stops where it is
                 if getattr(session, "exit_when_idle", False):  # a task run ends on a fault, after a short hold
                     fault_since = woke if fault_since is None else fault_since
                     if woke - fault_since > 0.5:
@@ -145,9 +153,19 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
                 timing.skipped_ticks += missed
                 k += missed
     finally:
+        await beside.close()
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
     return timing
+
+
+def _say_still_stopping(session: Session) -> None:
+    """A second SIGINT while stopping: say what the stop waits for (it is bounded)."""
+    from plc_ctrl.live import waiting_for
+
+    what = waiting_for(session.controller)
+    print(f"plcd: stopping: waiting for {what}", file=sys.stderr, flush=True)
+    session._log({"t": session.now_s, "event": "still_stopping", "level": "warning", "waiting_for": what})
 
 
 def _print_human(result: dict[str, Any], task: Task | None) -> None:
@@ -190,14 +208,44 @@ def _argument_problem(args: argparse.Namespace) -> str | None:
     """One line saying what is wrong with the numeric and path arguments, or None."""
     problem = (argument_problem("--duration-s", args.duration_s, lo=0, lo_open=True)
                or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True))
-    return problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
+    problem = problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
+    if problem is None and args.socket is not None and _lockstep(args):
+        problem = "--socket: a lockstep run (--sim --run) has no API: add --realtime, or drop --socket"
+    if problem is None and _socket_path(args) is not None:
+        from plc_ctrl.api import socket_problem
+
+        problem = socket_problem(_socket_path(args))
+    if problem is None and args.record is not None:
+        from plc_ctrl.io.record import record_dir_problem
+
+        problem = record_dir_problem(args.record)
+    return problem
+
+
+def _start_recording(session: Session, directory: Path):
+    from plc_ctrl.io.record import Recorder
+
+    return Recorder(session, directory)
+
+
+def _lockstep(args: argparse.Namespace) -> bool:
+    return bool(args.sim and args.run and not args.realtime)
+
+
+def _socket_path(args: argparse.Namespace) -> Path | None:
+    """--socket, or STATE_DIR/plcd.sock in real time; None in lockstep."""
+    from plc_ctrl.api import default_socket
+
+    if _lockstep(args):
+        return None
+    return args.socket if args.socket is not None else default_socket(args.state_dir)
 
 
 def _state_dir_problem(state_dir: Path) -> str | None:
     if state_dir.exists() and not state_dir.is_dir():
         return f"--state-dir {state_dir}: is a file, not a directory"
     try:
-        state_dir.mkdir(parents=True, exist_ok=True)
+        state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     except OSError as e:
         return f"--state-dir {state_dir}: cannot create the directory: {e.strerror or e}"
     if not os.access(state_dir, os.W_OK | os.X_OK):
@@ -244,6 +292,9 @@ def run(argv: list[str] | None, signals: Signals) -> int:
 
     log_path = args.state_dir / "events.jsonl" if args.state_dir else None
     log = EventLog(log_path, args.log_level)
+    log.emit(session_start_record(args.config, sys.argv[1:] if argv is None else list(argv)))
+    limit_hit: list[dict[str, Any]] = []
+    log.listeners.append(lambda e: limit_hit.append(e) if e.get("event") == "sim_time_limit" else None)
     wall0 = time.monotonic()
     try:
         session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
@@ -262,20 +313,28 @@ def run(argv: list[str] | None, signals: Signals) -> int:
         print(f"plcd: cannot start: {where}{type(e).__name__}: {e}{hint}", file=sys.stderr)
         log.close()
         return EXIT_FAULT
+    recorder = _start_recording(session, args.record) if args.record else None
     try:
         if task:
             session.submit(list(task.goals))
-        if args.sim and task and not args.realtime:
+        if _lockstep(args):
             result = run_lockstep(session, args.max_sim_s, signals)
+            result["time_limit_reached"] = bool(limit_hit)
+            if limit_hit:
+                result["notes"].append(f"time limit reached: --max-sim-s {args.max_sim_s:g} s of simulated time")
         else:
             session.exit_when_idle = task is not None  # type: ignore[attr-defined]
-            timing = asyncio.run(run_realtime(session, args.duration_s, signals))
+            timing = asyncio.run(run_realtime(session, args.duration_s, signals,
+                                              ServiceOptions(socket=_socket_path(args))))
             result = session.summary()
             result["loop"] = timing.report()
         result["wall_s"] = round(time.monotonic() - wall0, 3)
         if task:
             result["task"] = task.name
     finally:
+        if recorder is not None:
+            for problem in recorder.close():
+                print(f"plcd: --record {args.record}: {problem}", file=sys.stderr)
         session.close()
         log.close()
 
@@ -285,7 +344,8 @@ def run(argv: list[str] | None, signals: Signals) -> int:
         _print_human(result, task)
     # a refused goal counts as failed; a joint a goal relied on that ends uncertain fails the run too
     ok = (result["state"] == "STOPPED" and result["goals_failed"] == 0 and result["goals_aborted"] == 0
-          and not any(result["needed_uncertain"].values()) and not result["nodes_not_disabled"])
+          and not any(result["needed_uncertain"].values()) and not result["nodes_not_disabled"]
+          and not result.get("time_limit_reached"))
     return EXIT_OK if ok else EXIT_FAULT
 
 

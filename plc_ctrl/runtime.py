@@ -164,12 +164,19 @@ class Session:
             self.journal.close()
 
     # -- results -----------------------------------------------------------------------------
-    def summary(self) -> dict[str, Any]:
+    def state_fields(self) -> dict[str, Any]:
+        """The live part of the result — state, fault, estimate and its doubts, tensions, tip — in
+        the result's shapes (one chain: plain lists). ``summary`` and the API's status use it."""
         from plc_ctrl.model.kinematics import chain_fk
 
         c = self.controller
         est = c.q_deg()
         uncertain, reasons = c.estimate.uncertain_report()
+        tips = {}
+        for chain in self.cfg.chains:
+            _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
+                            [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
+            tips[chain.name] = [round(float(x), 4) for x in p]
         out: dict[str, Any] = {
             "robot": self.cfg.name,
             "state": c.state,
@@ -179,16 +186,34 @@ class Session:
             "goals_aborted": c.goals_aborted,
             "q_deg_estimated": est,
             "q_deg_true": self.sim.q_deg() if self.sim else None,
-            "tip_mm": {},
-            "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
-            "robot_states": list(c.robot.history),
+            "tip_mm": tips,
             "uncertain_joints": uncertain,
             "uncertain_reasons": reasons,
             "tension_n": self._tensions_by_chain(),
-            "goals": list(c.goal_records),
             "needed_uncertain": c.needed_uncertain(),
-            "nodes_not_disabled": list(c.nodes_not_disabled),
             "all_locked": c.all_locked(),
+        }
+        return self.one_chain(out, ("q_deg_estimated", "q_deg_true", "tip_mm", "uncertain_joints",
+                                     "uncertain_reasons"))
+
+    def one_chain(self, out: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+        """One chain: these per-chain fields become plain values, as the CLI shapes promise."""
+        if len(self.cfg.chains) == 1:
+            name = self.cfg.chains[0].name
+            out["chain"] = name
+            for k in keys:
+                if out.get(k) is not None:
+                    out[k] = out[k][name]
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        c = self.controller
+        out = self.state_fields()
+        out.update({
+            "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
+            "robot_states": list(c.robot.history),
+            "goals": list(c.goal_records),
+            "nodes_not_disabled": list(c.nodes_not_disabled),
             "ticks": c.stats["ticks"],
             "stats": dict(c.stats),
             "bus": {"tx_frames": self.host_port.tx_frames, "tx_failures": self.host_port.tx_failures,
@@ -196,7 +221,7 @@ class Session:
             "notes": list(self.notes),
             "nodes": {str(m.node_id): {"name": m.name, "state": m.state.name, "status_counter_gaps": m.counter_gaps}
                       for m in c.nodes.values()},
-        }
+        })
         if self.sim is not None:
             out["sim"] = {
                 "slips": [{"t": t, "chain": name, "joint": j, "teeth": k}
@@ -206,20 +231,7 @@ class Session:
             }
         if self.fault_bus is not None:
             out["injected"] = dict(self.fault_bus.stats)
-        for chain in self.cfg.chains:
-            _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
-                            [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
-            out["tip_mm"][chain.name] = [round(float(x), 4) for x in p]
-        if len(self.cfg.chains) == 1:  # one chain: plain lists, as the CLI shapes promise
-            name = self.cfg.chains[0].name
-            out["chain"] = name
-            out["q_deg_estimated"] = est[name]
-            out["q_deg_true"] = self.sim.q_deg()[name] if self.sim else None
-            out["tip_mm"] = out["tip_mm"][name]
-            out["joint_states"] = out["joint_states"][name]
-            out["uncertain_joints"] = uncertain[name]
-            out["uncertain_reasons"] = reasons[name]
-        return out
+        return self.one_chain(out, ("joint_states",))
 
     def _tensions_by_chain(self) -> dict[str, Any]:
         """Last measured tension per group: keyed by group, or by chain then group when several."""

@@ -241,5 +241,5 @@ def test_determinism_with_seeded_bus_faults_same_frames_and_same_event_log():
 def test_hardware_bus_that_cannot_open_is_a_clear_error(capsys):
     rc = daemon.main(["--config", str(config_path("five_unit_arm.yaml")), "--interface", "nosuch", "--channel", "x"])
     assert rc == 1
-    err = capsys.readouterr().err
-    assert err.startswith("plcd: cannot start: nosuch channel x: ") and "Traceback" not in err
+    err = capsys.readouterr().err  # (after the event log's session_start line)
+    assert err.splitlines()[-1].startswith("plcd: cannot start: nosuch channel x: ") and "Traceback" not in err

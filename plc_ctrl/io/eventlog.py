@@ -1,62 +1,95 @@
 """structlog JSON-lines event log, written by a thread so the control loop never blocks on I/O.
 
 The controller collects events as plain dicts (with the virtual or monotonic ``t``); the shell
-hands them to ``EventLog.emit``, which renders them with structlog and queues the line.
+hands them to ``EventLog.emit``, which stamps the wall-clock ``ts`` (Unix seconds) beside ``t``,
+tells its listeners (the API's subscribers, a recording), renders the line with structlog and
+queues it. A file log is rotated by size: ``events.jsonl`` → ``events.jsonl.1`` … ``.{keep}``,
+always at a line boundary; every session begins with a ``session_start`` record.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import queue
 import sys
 import threading
+import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Callable
 
 import structlog
 
 _LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40}
+MAX_BYTES = 16 << 20  # per file, before it is rotated
+KEEP = 4  # rotated files kept beside the current one
+
+Listener = Callable[[dict[str, Any]], None]
 
 
 class _Writer(threading.Thread):
-    def __init__(self, stream: IO[str], close: bool):
+    def __init__(self, stream: IO[str] | None, path: Path | None, max_bytes: int, keep: int):
         super().__init__(name="plc-log-writer", daemon=True)
-        self.stream = stream
-        self.close_stream = close
+        self.path, self.max_bytes, self.keep = path, max_bytes, keep
+        self.stream = stream if path is None else self._open()
         self.q: "queue.SimpleQueue[str | None]" = queue.SimpleQueue()
 
+    def _open(self) -> IO[str]:
+        assert self.path is not None
+        f = open(self.path, "a", encoding="utf-8")
+        self.written = f.tell()
+        return f
+
+    def _rotate(self) -> None:
+        assert self.path is not None and self.stream is not None
+        self.stream.close()
+        for i in range(self.keep - 1, 0, -1):
+            older = self.path.with_name(f"{self.path.name}.{i}")
+            if older.exists():
+                os.replace(older, self.path.with_name(f"{self.path.name}.{i + 1}"))
+        os.replace(self.path, self.path.with_name(f"{self.path.name}.1"))
+        self.stream = self._open()
+
     def run(self) -> None:
+        assert self.stream is not None
         while True:
             line = self.q.get()
             if line is None:
                 break
+            if self.path is not None:
+                if self.written and self.written + len(line) + 1 > self.max_bytes:
+                    self._rotate()
+                self.written += len(line.encode()) + 1
             self.stream.write(line + "\n")
             if self.q.empty():
                 self.stream.flush()
         self.stream.flush()
-        if self.close_stream:
+        if self.path is not None:
             self.stream.close()
 
 
 class EventLog:
-    def __init__(self, path: Path | None = None, min_level: str = "info", stream: IO[str] | None = None):
+    def __init__(self, path: Path | None = None, min_level: str = "info", stream: IO[str] | None = None,
+                 max_bytes: int = MAX_BYTES, keep: int = KEEP):
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            out, close = open(path, "a", encoding="utf-8"), True
-        else:
-            out, close = (stream or sys.stderr), False
         self.path = path
         self.min_level = _LEVELS[min_level]
-        self._writer = _Writer(out, close)
+        self._writer = _Writer(None if path is not None else (stream or sys.stderr), path, max_bytes, keep)
         self._writer.start()
         self._render = structlog.processors.JSONRenderer(sort_keys=False)
         self.counts: dict[str, int] = {}
+        self.listeners: list[Listener] = []
 
     def emit(self, event: dict[str, Any]) -> None:
         level = event.get("level", "info")
         self.counts[level] = self.counts.get(level, 0) + 1
+        e = {"t": event.get("t"), "ts": round(time.time(), 6), **event}
+        for listener in self.listeners:
+            listener(e)
         if _LEVELS.get(level, 20) < self.min_level:
             return
-        self._writer.q.put(self._render(None, level, dict(event)))
+        self._writer.q.put(self._render(None, level, e))
 
     def emit_all(self, events: list[dict[str, Any]]) -> None:
         for e in events:
@@ -65,3 +98,16 @@ class EventLog:
     def close(self) -> None:
         self._writer.q.put(None)
         self._writer.join(timeout=5.0)
+
+
+def session_start_record(config_path: str | Path, argv: list[str]) -> dict[str, Any]:
+    """What a session log begins with: who ran what, on which config (its SHA-256)."""
+    from plc_ctrl import __version__
+
+    path = Path(config_path)
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return {"t": 0.0, "event": "session_start", "level": "info", "version": __version__, "pid": os.getpid(),
+            "config": str(path.resolve()), "config_sha256": digest, "argv": list(argv)}

@@ -1,0 +1,362 @@
+"""``plcd --record DIR``: what crossed the bus, and what the robot did, in files stock tools read.
+
+- ``DIR/can.log``: every frame the host read or sent, candump log format (python-can's
+  ``CanutilsLogWriter``; ``R`` read, ``T`` sent), stamped ``wall0 + t`` (t: controller time).
+  ``plc dbc --config C`` writes the DBC that decodes it (``python -m cantools decode``).
+- ``DIR/telemetry.mcap``: JSON channels (JSON-schema) — ``/plc/state``, ``/plc/estimate`` (known
+  or uncertain per joint), ``/plc/tension``, ``/plc/shaft``, ``/plc/events``, and ``/plc/scene``,
+  the backbone as a Foxglove ``SceneUpdate`` (Foxglove shows the robot moving in 3D) — at
+  ``telemetry_hz``; and what ``plc replay`` needs to rerun the controller: ``/plc/session`` (the
+  config's text, the starting estimate, the controller's flags), ``/plc/tick`` (every tick's time
+  and how many frames it read and sent) and ``/plc/input`` (every call the shell made on the
+  controller between ticks: goals, stop, clear, e-stop, journal acknowledgements).
+
+How it hooks in (nothing of python-can's internals): the host ``BusPort``'s ``send`` and
+``recv_all`` and the controller's input methods are wrapped on the instance, and a Session tick
+hook closes each tick. The loop thread only queues tuples; a writer thread formats and writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from firmware_protocol import Frame
+
+CAN_LOG = "can.log"
+TELEMETRY = "telemetry.mcap"
+TELEMETRY_HZ = 50.0
+CONTROLLER_INPUTS = ("submit", "request_stop", "request_clear_faults", "request_estop", "ack_journal")
+CHAIN_SPACING_MM = 100.0  # chains are drawn side by side: a config gives no base poses
+
+
+def record_dir_problem(directory: Path) -> str | None:
+    if directory.exists() and not directory.is_dir():
+        return f"--record {directory}: is a file, not a directory"
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--record {directory}: cannot create the directory: {e.strerror or e}"
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return f"--record {directory}: not writable"
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# what the controller was given, as JSON (for replay)
+
+
+def encode_value(v: Any) -> Any:
+    from plc_ctrl.control.goals.kinds import KEEP_LOAD
+
+    if v is KEEP_LOAD:
+        return {"__keep_load__": True}
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {"__type__": type(v).__name__, **{f.name: encode_value(getattr(v, f.name)) for f in dataclasses.fields(v)}}
+    if isinstance(v, (list, tuple)):
+        return [encode_value(x) for x in v]
+    return v
+
+
+def decode_value(v: Any) -> Any:
+    from plc_ctrl.control.goals import kinds
+
+    if isinstance(v, list):
+        return tuple(decode_value(x) for x in v)
+    if isinstance(v, dict):
+        if v.get("__keep_load__"):
+            return kinds.KEEP_LOAD
+        cls = getattr(kinds, v["__type__"])
+        return cls(**{k: decode_value(x) for k, x in v.items() if k != "__type__"})
+    return v
+
+
+def encode_estimate(est: Any) -> dict[str, Any]:
+    return {"q_rad": est.q_rad,
+            "doubts": [[c, j, d.reason, d.since_s] for (c, j), d in sorted(est.doubts.items())],
+            "in_motion": sorted([c, j] for c, j in est.in_motion)}
+
+
+def decode_estimate(cfg: Any, body: dict[str, Any]) -> Any:
+    from plc_ctrl.control.estimate import Doubt, Estimate
+
+    est = Estimate(cfg, body["q_rad"])
+    est.doubts = {(c, j): Doubt(reason, t) for c, j, reason, t in body["doubts"]}
+    est.in_motion = {(c, j) for c, j in body["in_motion"]}
+    return est
+
+
+# ---------------------------------------------------------------------------------------------
+# schemas (JSON Schema) of the channels
+
+
+def _obj(**props: Any) -> dict[str, Any]:
+    return {"type": "object", "properties": props}
+
+
+_NUM, _STR, _INT = {"type": "number"}, {"type": "string"}, {"type": "integer"}
+_VEC3 = _obj(x=_NUM, y=_NUM, z=_NUM)
+_TIME = _obj(sec=_INT, nsec=_INT)
+_COLOR = _obj(r=_NUM, g=_NUM, b=_NUM, a=_NUM)
+_POSE = _obj(position=_VEC3, orientation=_obj(x=_NUM, y=_NUM, z=_NUM, w=_NUM))
+_ANY_ARRAY = {"type": "array", "items": {"type": "object"}}
+SCENE_UPDATE_SCHEMA = {
+    "title": "foxglove.SceneUpdate",
+    "description": "An update to the entities in a 3D scene (the Foxglove schema's JSON form, the fields plc-ctrl uses)",
+    **_obj(
+        deletions={"type": "array", "items": _obj(timestamp=_TIME, type=_INT, id=_STR)},
+        entities={"type": "array", "items": _obj(
+            timestamp=_TIME, frame_id=_STR, id=_STR, lifetime=_TIME, frame_locked={"type": "boolean"},
+            metadata={"type": "array", "items": _obj(key=_STR, value=_STR)},
+            lines={"type": "array", "items": _obj(
+                type=_INT, pose=_POSE, thickness=_NUM, scale_invariant={"type": "boolean"},
+                points={"type": "array", "items": _VEC3}, color=_COLOR,
+                colors={"type": "array", "items": _COLOR}, indices={"type": "array", "items": _INT})},
+            spheres={"type": "array", "items": _obj(pose=_POSE, size=_VEC3, color=_COLOR)},
+            arrows=_ANY_ARRAY, cubes=_ANY_ARRAY, cylinders=_ANY_ARRAY, triangles=_ANY_ARRAY, texts=_ANY_ARRAY,
+            models=_ANY_ARRAY)}),
+}
+_PER_CHAIN = {"type": "object", "additionalProperties": True}
+CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
+    "/plc/session": ("plc.Session", _obj(version=_STR, robot=_STR, config_path=_STR, config_yaml=_STR,
+                                         estimate=_PER_CHAIN, wall0=_NUM, period_s=_NUM)),
+    "/plc/tick": ("plc.Tick", _obj(t=_NUM, k=_INT, rx=_INT, tx=_INT)),
+    "/plc/input": ("plc.ControllerInput", _obj(before_tick=_INT, call=_STR, args={"type": "array"})),
+    "/plc/state": ("plc.State", _obj(t=_NUM, state=_STR, fault={"type": ["string", "null"]}, all_locked={"type": "boolean"})),
+    "/plc/estimate": ("plc.Estimate", _obj(t=_NUM, chains={"type": "object", "additionalProperties": _obj(
+        q_deg={"type": "array", "items": _NUM}, known={"type": "array", "items": {"type": "boolean"}},
+        uncertain=_PER_CHAIN)})),
+    "/plc/tension": ("plc.Tension", _obj(t=_NUM, tension_n=_PER_CHAIN, tendon_mm=_PER_CHAIN)),
+    "/plc/shaft": ("plc.Shaft", _obj(t=_NUM, shaft_rad=_PER_CHAIN)),
+    "/plc/events": ("plc.Event", _obj(t=_NUM, ts=_NUM, event=_STR, level=_STR)),
+    "/plc/scene": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# the backbone as a Foxglove scene
+
+
+def backbone_mm(cfg: Any, q_rad: dict[str, list[float]]) -> dict[str, np.ndarray]:
+    """Per chain, the base and every unit's exit (and the tool tip): (n + 2, 3) mm."""
+    from plc_ctrl.model.kinematics import chain_frames
+
+    out = {}
+    for c in cfg.chains:
+        R, p = chain_frames(np.asarray(q_rad[c.name]), [u.length_mm for u in c.units], [u.beta_rad for u in c.units])
+        tip = p[-1] + R[-1] @ np.asarray(c.tool_mm)
+        out[c.name] = np.vstack([p, tip])
+    return out
+
+
+def scene_update(cfg: Any, q_rad: dict[str, list[float]], uncertain: dict[str, list[int]], t_ns: int) -> dict[str, Any]:
+    """One entity per chain: the backbone as a line, a sphere per joint (red: uncertain)."""
+    stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+    pose = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    entities = []
+    for i, (name, pts) in enumerate(backbone_mm(cfg, q_rad).items()):
+        offset = np.array([0.0, i * CHAIN_SPACING_MM, 0.0])
+        m = [{"x": float(x), "y": float(y), "z": float(z)} for x, y, z in (pts + offset) / 1000.0]
+        doubt = set(uncertain.get(name, []))
+        spheres = [{"pose": {**pose, "position": m[j - 1]}, "size": {"x": 0.008, "y": 0.008, "z": 0.008},
+                    "color": ({"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0} if j in doubt else
+                              {"r": 0.2, "g": 0.7, "b": 0.3, "a": 1.0})}
+                   for j in range(1, len(m) - 1)]
+        entities.append({
+            "timestamp": stamp, "frame_id": "plc_base", "id": f"chain/{name}", "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False, "metadata": [{"key": "chain", "value": name}],
+            "lines": [{"type": 0, "pose": pose, "thickness": 0.004, "scale_invariant": False, "points": m,
+                       "color": {"r": 0.2, "g": 0.4, "b": 0.9, "a": 1.0}, "colors": [], "indices": []}],
+            "spheres": spheres, "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [], "models": []})
+    return {"deletions": [], "entities": entities}
+
+
+# ---------------------------------------------------------------------------------------------
+# the recorder
+
+
+class _Writer(threading.Thread):
+    """Owns both files; takes queued tuples, formats and writes them."""
+
+    def __init__(self, directory: Path, channel: str, cfg: Any):
+        super().__init__(name="plc-record-writer", daemon=True)
+        import can
+        from mcap.writer import Writer
+
+        self.cfg = cfg
+        self.q: "queue.SimpleQueue[tuple | None]" = queue.SimpleQueue()
+        self.can = can
+        self.channel = channel
+        self.can_log = can.io.CanutilsLogWriter(str(directory / CAN_LOG), channel=channel)
+        self.stream = open(directory / TELEMETRY, "wb")
+        self.mcap = Writer(self.stream)
+        from plc_ctrl import __version__
+
+        self.mcap.start(profile="", library=f"plc-ctrl {__version__}")
+        self.channels: dict[str, int] = {}
+        for topic, (name, schema) in CHANNELS.items():
+            sid = self.mcap.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+            self.channels[topic] = self.mcap.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self.errors: list[str] = []
+
+    def run(self) -> None:
+        while True:
+            item = self.q.get()
+            if item is None:
+                break
+            try:
+                self._write(item)
+            except Exception as e:  # a recording that fails must not take the daemon down
+                if len(self.errors) < 10:
+                    self.errors.append(f"{type(e).__name__}: {e}")
+        self.can_log.stop()
+        self.mcap.finish()
+        self.stream.close()
+
+    def _write(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "frames":
+            _, ts, frames, is_rx = item
+            for f in frames:
+                extended = f.can_id >= 1 << 29
+                self.can_log.on_message_received(self.can.Message(
+                    timestamp=ts, arbitration_id=f.can_id & 0x1FFFFFFF if extended else f.can_id, data=f.data,
+                    is_extended_id=extended, is_rx=is_rx, channel=self.channel))
+        elif kind == "scene":
+            _, t_ns, q_rad, uncertain = item
+            self._message("/plc/scene", t_ns, scene_update(self.cfg, q_rad, uncertain, t_ns))
+        else:  # "mcap": a message as it is
+            _, topic, t_ns, body = item
+            self._message(topic, t_ns, body)
+
+    def _message(self, topic: str, t_ns: int, body: Any) -> None:
+        from plc_ctrl.jsonout import dumps
+
+        data = dumps(body, separators=(",", ":")).encode()
+        self.mcap.add_message(channel_id=self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+
+
+class Recorder:
+    """Records ``session`` into ``directory`` from now on (before its first tick, for replay)."""
+
+    def __init__(self, session: Any, directory: Path, telemetry_hz: float = TELEMETRY_HZ,
+                 config_text: str | None = None):
+        self.session = session
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.period_s = 1.0 / telemetry_hz
+        self.wall0 = time.time() - session.now_s
+        channel = session.opts.channel or ("vcan0" if session.opts.sim else "can0")
+        self._w = _Writer(self.directory, channel, session.cfg)
+        self._w.start()
+        self._next_sample_s = -math.inf
+        self._rx = self._tx = 0
+        self._acked: tuple | None = None
+        self._session_record(config_text)
+        self._tap_port(session.host_port)
+        self._tap_controller(session.controller)
+        session.hooks.append(self._on_tick)
+        if session.log is not None:
+            session.log.listeners.append(self._on_event)
+        self.closed = False
+
+    def _ns(self, t_s: float) -> int:
+        return int(round((self.wall0 + t_s) * 1e9))
+
+    def _put(self, topic: str, t_s: float, body: Any) -> None:
+        self._w.q.put(("mcap", topic, self._ns(t_s), body))
+
+    def _session_record(self, config_text: str | None) -> None:
+        from plc_ctrl import __version__
+
+        s, c = self.session, self.session.controller
+        if config_text is None:
+            config_text = Path(s.cfg.path).read_text(encoding="utf-8")
+        self._put("/plc/session", s.now_s, {
+            "version": __version__, "robot": s.cfg.name, "config_path": str(s.cfg.path), "config_yaml": config_text,
+            "estimate": encode_estimate(c.estimate), "wall0": self.wall0, "period_s": s.cfg.period_s,
+            "clear_node_faults_at_start": s.opts.clear_node_faults_at_start,
+            "journal_required": c.journal_required, "ticks_before": c.stats["ticks"]})
+
+    # -- taps --------------------------------------------------------------------------------
+    def _tap_port(self, port: Any) -> None:
+        send, recv_all = port.send, port.recv_all
+
+        def recorded_send(frames: list[Frame]) -> None:
+            self._tx += len(frames)
+            self._w.q.put(("frames", self.wall0 + self.session.now_s, list(frames), False))
+            send(frames)
+
+        def recorded_recv_all(*args: Any, **kwargs: Any) -> list[Frame]:
+            frames = recv_all(*args, **kwargs)
+            if frames:
+                self._rx += len(frames)
+                self._w.q.put(("frames", self.wall0 + self.session.now_s, list(frames), True))
+            return frames
+
+        port.send, port.recv_all = recorded_send, recorded_recv_all
+
+    def _tap_controller(self, controller: Any) -> None:
+        for name in CONTROLLER_INPUTS:
+            setattr(controller, name, self._recorded(controller, name, getattr(controller, name)))
+
+    def _recorded(self, controller: Any, name: str, call: Callable[..., Any]) -> Callable[..., Any]:
+        def recorded(*args: Any) -> Any:
+            if name == "ack_journal":  # every tick; it changes something only when its arguments do
+                if args == self._acked:
+                    return call(*args)
+                self._acked = args
+            self._put("/plc/input", self.session.now_s,
+                      {"before_tick": controller.stats["ticks"], "call": name, "args": encode_value(list(args))})
+            return call(*args)
+
+        return recorded
+
+    # -- per tick ----------------------------------------------------------------------------
+    def _on_tick(self, session: Any, now_s: float, frames_out: list[Frame]) -> None:
+        c = session.controller
+        self._put("/plc/tick", now_s, {"t": now_s, "k": c.stats["ticks"], "rx": self._rx, "tx": self._tx})
+        self._rx = self._tx = 0
+        if now_s >= self._next_sample_s:
+            self._next_sample_s = now_s + self.period_s
+            self._sample(session, now_s)
+
+    def _sample(self, session: Any, now_s: float) -> None:
+        from plc_ctrl.live import telemetry
+
+        c = session.controller
+        t = telemetry(session)
+        uncertain, reasons = c.estimate.uncertain_report()
+        self._put("/plc/state", now_s, {"t": now_s, "state": c.state, "fault": c.fault_reason,
+                                        "all_locked": c.all_locked()})
+        self._put("/plc/estimate", now_s, {"t": now_s, "chains": {
+            ch.name: {"q_deg": [round(math.degrees(q), 6) for q in c.estimate.q_rad[ch.name]],
+                      "known": [j not in uncertain[ch.name] for j in range(1, ch.n_joints + 1)],
+                      "uncertain": reasons[ch.name]} for ch in session.cfg.chains}})
+        self._put("/plc/tension", now_s, {"t": now_s, "tension_n": t["tension_n"], "tendon_mm": t["tendon_mm"]})
+        self._put("/plc/shaft", now_s, {"t": now_s, "shaft_rad": {ch.name: round(c.shaft_angle(ch), 6)
+                                                                  for ch in session.cfg.chains}})
+        self._w.q.put(("scene", self._ns(now_s), {k: list(v) for k, v in c.estimate.q_rad.items()}, uncertain))
+
+    def _on_event(self, e: dict[str, Any]) -> None:
+        self._put("/plc/events", e.get("t") or self.session.now_s, e)
+
+    def close(self) -> list[str]:
+        """Finish both files; the writer's errors, if any."""
+        if self.closed:
+            return self._w.errors
+        self.closed = True
+        if self.session.log is not None and self._on_event in self.session.log.listeners:
+            self.session.log.listeners.remove(self._on_event)
+        self._w.q.put(None)
+        self._w.join(timeout=30.0)
+        return self._w.errors
