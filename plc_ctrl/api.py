@@ -289,6 +289,7 @@ class ApiServer:
         self._flush_scheduled = False
         self._cache: dict[str, tuple[Any, Any]] = {}
         self._waits: set[asyncio.Task] = set()
+        self._handlers: set[asyncio.Task] = set()
 
     # -- life ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -313,6 +314,8 @@ class ApiServer:
         self._flush_events()
         for client in list(self.clients):
             client.close()
+        if self._handlers:  # each sees its connection end, and returns
+            await asyncio.wait(list(self._handlers), timeout=1.0)
         if self._server is not None:
             await self._server.wait_closed()
         try:
@@ -343,6 +346,9 @@ class ApiServer:
             client.close()
             return
         self.clients.add(client)
+        me = asyncio.current_task()
+        if me is not None:
+            self._handlers.add(me)
         lines = _Lines(reader, self.max_line_bytes)
         try:
             while not client.closed:
@@ -360,6 +366,7 @@ class ApiServer:
             pass
         finally:
             self.clients.discard(client)
+            self._handlers.discard(me)
             client.close()
 
     def _dropped(self, client: _Client) -> None:
@@ -517,9 +524,11 @@ class ApiServer:
         if c.top_state == "FAULT":
             raise ApiError(f"the robot is in FAULT ({c.fault_reason}): clear it first", "state")
         if c.busy:
-            running = self.book.report()
-            raise ApiError(f"busy: goal {running['running'] or '?'} running, {len(running['queued'])} queued: "
-                           "submit when they end (plc submit --wait) or stop", "busy")
+            goals = self.book.report()
+            now = [f"goal {goals['running']} running"] if goals["running"] else []
+            now += [f"{len(goals['queued'])} queued"] if goals["queued"] else []
+            raise ApiError(f"busy ({', '.join(now) or 'a goal ending'}): submit when they end "
+                           "(plc submit --wait, or plc wait N) or stop", "busy")
 
     def _start_wait(self, client: _Client, rid: Any, r: Reader) -> None:
         n = r.integer("submission", lo=0)

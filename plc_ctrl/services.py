@@ -4,7 +4,7 @@ notifications (READY=1 once the handshake is done, WATCHDOG=1 while ticks go on)
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ from plc_ctrl.io import sdnotify
 @dataclass
 class ServiceOptions:
     socket: Path | None = None  # serve the API here
-    max_clients: int | None = None
+    api: dict[str, Any] = field(default_factory=dict)  # ApiServer's keyword options (limits, in tests)
 
 
 class Services:
@@ -29,8 +29,7 @@ class Services:
         if self.opts.socket is not None:
             from plc_ctrl.api import ApiServer
 
-            kw = {} if self.opts.max_clients is None else {"max_clients": self.opts.max_clients}
-            self.api = ApiServer(self.session, self.opts.socket, self.timing, **kw)
+            self.api = ApiServer(self.session, self.opts.socket, self.timing, **self.opts.api)
             await self.api.start()
         if self.session.log is not None:
             self.session.log.listeners.append(self._on_event)
