@@ -21,6 +21,7 @@ import os
 import socket
 import stat
 import struct
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -41,6 +42,7 @@ MAX_BUFFER_BYTES = 1 << 20  # a client's unsent lines beyond this: it is too slo
 MAX_SUN_PATH = 107  # bytes of a Unix socket path (sun_path less its NUL)
 RECENT_GOALS = 20  # goal records in a status
 LOOP_WINDOW = 1250  # ticks the status's loop timing covers (5 s at 250 Hz)
+LOOP_REPORT_EVERY_S = 0.25  # its percentiles are recomputed at most this often
 LEVELS = ("debug", "info", "warning", "error")
 OPS = ("status", "submit", "wait", "stop", "clear", "estop", "set_estimate", "locate", "subscribe", "version")
 SOCKET_NAME = "plcd.sock"
@@ -182,11 +184,13 @@ class GoalBook:
         self.ended: dict[str, dict[str, Any]] = {}
         self._seen = 0
         self._next = 1
+        self.version = 0  # changes with every submission (a status built before it is stale)
         if controller.goals:  # a --run task queued before the API started
             self.submissions[0] = [g.where for g in controller.goals]
 
     def add(self, goals: list[Any]) -> tuple[int, list[Any]]:
         n, self._next = self._next, self._next + 1
+        self.version += 1
         named = [dataclasses.replace(g, where=f"#{n} {g.where}") for g in goals]
         self.submissions[n] = [g.where for g in named]
         return n, named
@@ -260,7 +264,10 @@ class _Client:
 
 
 def _dumps(obj: Any) -> str:
-    return dumps(obj, separators=(",", ":"))
+    try:
+        return json.dumps(obj, allow_nan=False, separators=(",", ":"))  # ~4× faster than jsonout's walk
+    except ValueError:  # a NaN or an infinity somewhere: null, and why
+        return dumps(obj, separators=(",", ":"))
 
 
 class ApiServer:
@@ -388,6 +395,10 @@ class ApiServer:
             if op == "wait":
                 self._start_wait(client, rid, r)
                 return
+            if op == "status":  # the one op clients poll: its text is built once a tick
+                r.finish()
+                client.send_text(f'{{"id":{json.dumps(rid)},"ok":true,"result":{self._status_text()}}}\n')
+                return
             handler = getattr(self, f"_op_{op}")
             result = handler(client, r)
             if asyncio.iscoroutine(result):
@@ -408,15 +419,19 @@ class ApiServer:
                 "dbc_hash": dbc_hash(), "robot": self.session.cfg.name, "config": str(self.session.cfg.path),
                 "pid": os.getpid()}
 
-    def _op_status(self, client: _Client, r: Reader) -> dict[str, Any]:
-        r.finish()
-        return self.status()
+    def _status_text(self) -> str:
+        key = (self.c.stats["ticks"], self.book.version, len(self.clients), self.dropped, self.refused)
+        hit = self._cache.get("status")
+        if hit is None or hit[0] != key:
+            hit = (key, _dumps(self.status()))
+            self._cache["status"] = hit
+        return hit[1]
 
     def status(self) -> dict[str, Any]:
         s, c = self.session, self.c
-        out = dict(self._per_tick("state", s.state_fields))
+        out = dict(self._per_tick("state", lambda: {**s.state_fields(), "nodes": node_health(s)}))
         out.update({"t": round(s.now_s, 6), "ticks": c.stats["ticks"], "busy": c.busy, "goals": self.book.report(),
-                    "nodes": self._per_tick("nodes", lambda: node_health(s)), "loop": self._loop_report(),
+                    "loop": self._loop_report(),
                     "api": {"clients": len(self.clients), "dropped": self.dropped, "refused": self.refused}})
         return out
 
@@ -440,10 +455,13 @@ class ApiServer:
                                           "p99_ms": round(float(np.percentile(a, 99)), 3),
                                           "max_ms": round(float(a.max()), 3)}
 
-        return self._per_tick("loop", lambda: {
-            "period_ms": round(t.period_s * 1e3, 3), "ticks": len(t.compute_s), "overruns": t.overruns,
-            "skipped_ticks": t.skipped_ticks, "window_ticks": min(LOOP_WINDOW, len(t.compute_s)),
-            "lateness": ms(t.lateness_s), "compute": ms(t.compute_s)})
+        now = time.monotonic()
+        hit = self._cache.get("loop")
+        if hit is None or now - hit[0] > LOOP_REPORT_EVERY_S:
+            hit = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, len(t.compute_s)),
+                         "lateness": ms(t.lateness_s), "compute": ms(t.compute_s)})
+            self._cache["loop"] = hit
+        return {**hit[1], "ticks": len(t.compute_s), "overruns": t.overruns, "skipped_ticks": t.skipped_ticks}
 
     def _op_stop(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()

@@ -8,10 +8,11 @@ import sys
 
 from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.jsonout import dumps
+from plc_ctrl.paths import shipped
 from plc_ctrl.reader import argument_problem
 from plc_ctrl.sim.bench import DEFAULT_JOINT_FRICTION_NMM, PAPER_TENSIONS_N, plot_bench_push, simulate_bench_push
 
-DEFAULT_BENCH_CONFIG = "config/bench_single_unit.yaml"
+DEFAULT_BENCH_CONFIG = str(shipped("config/bench_single_unit.yaml"))
 MAX_PUSH_MM = 100.0  # the push is simulated in 0.01 mm steps
 MAX_HEIGHT_MM = 1000.0
 MAX_FRICTION_NMM = 1e4

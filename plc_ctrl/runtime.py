@@ -172,11 +172,15 @@ class Session:
         c = self.controller
         est = c.q_deg()
         uncertain, reasons = c.estimate.uncertain_report()
-        tips = {}
-        for chain in self.cfg.chains:
-            _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
-                            [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
-            tips[chain.name] = [round(float(x), 4) for x in p]
+        key = tuple(tuple(q) for q in est.values())
+        if getattr(self, "_tips_of", None) != key:  # forward kinematics only when the estimate moved
+            tips = {}
+            for chain in self.cfg.chains:
+                _, p = chain_fk(np.radians(est[chain.name]), [u.length_mm for u in chain.units],
+                                [u.beta_rad for u in chain.units], np.array(chain.tool_mm))
+                tips[chain.name] = [round(float(x), 4) for x in p]
+            self._tips_of, self._tips = key, tips
+        tips = dict(self._tips)
         out: dict[str, Any] = {
             "robot": self.cfg.name,
             "state": c.state,

@@ -273,3 +273,9 @@ def test_the_systemd_unit_is_complete():
         assert line in unit
     exec_start = next(x for x in unit.splitlines() if x.startswith("ExecStart="))
     assert "--state-dir /var/lib/plcd" in exec_start
+
+
+def test_default_paths_resolve_from_the_package_not_the_working_directory(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert plc(["experiment", "bench-push", "--json", "--tension-n", "30", "--curve-points", "2"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][0]["tension_n"] == 30.0
