@@ -278,4 +278,4 @@ def test_the_systemd_unit_is_complete():
 def test_default_paths_resolve_from_the_package_not_the_working_directory(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert plc(["experiment", "bench-push", "--json", "--tension-n", "30", "--curve-points", "2"]) == 0
-    assert json.loads(capsys.readouterr().out)["runs"][0]["tension_n"] == 30.0
+    assert json.loads(capsys.readouterr().out)["tension_n"] == 30.0
