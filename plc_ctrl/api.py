@@ -31,7 +31,7 @@ from firmware_protocol import PROTOCOL_VERSION, dbc_hash
 from plc_ctrl import __version__
 from plc_ctrl.config import ConfigError
 from plc_ctrl.control.estimate import Estimate
-from plc_ctrl.jsonout import dumps
+from plc_ctrl.jsonout import dumps_compact
 from plc_ctrl.live import node_health, telemetry
 from plc_ctrl.reader import Reader, load_yaml, one_line
 
@@ -263,11 +263,7 @@ class _Client:
             self.writer.close()
 
 
-def _dumps(obj: Any) -> str:
-    try:
-        return json.dumps(obj, allow_nan=False, separators=(",", ":"))  # ~4× faster than jsonout's walk
-    except ValueError:  # a NaN or an infinity somewhere: null, and why
-        return dumps(obj, separators=(",", ":"))
+_dumps = dumps_compact
 
 
 class ApiServer:

@@ -55,3 +55,12 @@ def _clean(v: Any, path: str, reasons: Mapping[str, str], nulls: dict[str, str])
                                                                   f"{'+' if x > 0 else '-'}infinite")
         return None
     return v
+
+
+def dumps_compact(obj: Any) -> str:
+    """``dumps`` without spaces, at the speed of ``json.dumps`` when every number is finite (it
+    only walks the data for the nulls and their reasons when one is not)."""
+    try:
+        return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+    except ValueError:
+        return dumps(obj, separators=(",", ":"))
