@@ -301,8 +301,8 @@ def run(argv: list[str] | None, signals: Signals) -> int:
                                               channel=args.channel, state_dir=args.state_dir, log=log,
                                               scenario=scenario, clear_node_faults_at_start=args.clear_faults))
     except JournalError as e:
+        log.close()  # (its lines first: the error is the last line on stderr)
         print(f"plcd: {e}", file=sys.stderr)
-        log.close()
         return EXIT_USAGE
     except Exception as e:  # the bus could not be opened, etc.
         hint = ""
@@ -310,8 +310,8 @@ def run(argv: list[str] | None, signals: Signals) -> int:
             hint = (f" (is {args.channel} there and up? ip link set {args.channel} up type can "
                     f"bitrate {cfg.bus.bitrate})")
         where = f"{args.interface} channel {args.channel}: " if args.interface else ""
-        print(f"plcd: cannot start: {where}{type(e).__name__}: {e}{hint}", file=sys.stderr)
         log.close()
+        print(f"plcd: cannot start: {where}{type(e).__name__}: {e}{hint}", file=sys.stderr)
         return EXIT_FAULT
     recorder = _start_recording(session, args.record) if args.record else None
     try:
