@@ -245,10 +245,13 @@ def run(argv: list[str] | None, signals: Signals) -> int:
     log_path = args.state_dir / "events.jsonl" if args.state_dir else None
     log = EventLog(log_path, args.log_level)
     wall0 = time.monotonic()
+    lockstep = bool(args.sim and task and not args.realtime)
     try:
+        # real time keeps python-can's virtual bus even with the simulator: the stack hardware uses
         session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
                                               channel=args.channel, state_dir=args.state_dir, log=log,
-                                              scenario=scenario, clear_node_faults_at_start=args.clear_faults))
+                                              scenario=scenario, clear_node_faults_at_start=args.clear_faults,
+                                              bus="auto" if lockstep else "python-can"))
     except JournalError as e:
         print(f"plcd: {e}", file=sys.stderr)
         log.close()
@@ -265,7 +268,7 @@ def run(argv: list[str] | None, signals: Signals) -> int:
     try:
         if task:
             session.submit(list(task.goals))
-        if args.sim and task and not args.realtime:
+        if lockstep:
             result = run_lockstep(session, args.max_sim_s, signals)
         else:
             session.exit_when_idle = task is not None  # type: ignore[attr-defined]

@@ -20,10 +20,12 @@ from plc_ctrl.control.controller import Controller, Goal
 from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.io.bus import BusPort, new_virtual_channel, open_bus
 from plc_ctrl.io.eventlog import EventLog
+from plc_ctrl.io.exchange import Exchange, ExchangeBus, ExchangePort
 from plc_ctrl.io.journal import JOURNAL_NAME, JournalWriter, check_fits, read_journal
 from plc_ctrl.sim import SimRobot
 
 TickHook = Callable[["Session", float, list[Frame]], None]
+Port = BusPort | ExchangePort
 
 
 def starting_estimate(cfg: RobotConfig, state_dir: Path | None) -> tuple[Estimate, list[str]]:
@@ -58,6 +60,9 @@ class SessionOptions:
     log: EventLog | None = None
     sim_protocol_version: tuple[int, int] | None = None
     wrap_host_bus: Callable[[Any], Any] | None = None  # e.g. a fault-injecting wrapper
+    # "auto": a simulator on no named channel talks to the host in process (io/exchange.py);
+    # "python-can": a virtual bus even then (the real-time daemon keeps the real bus stack)
+    bus: str = "auto"
     scenario: Any = None  # plc_ctrl.sim.scenario.Scenario: bus faults, plant faults, loads, screws
     clear_node_faults_at_start: bool = False  # plcd --clear-faults
     # a simulated robot that kept its state (a restart against the same robot, in tests), and
@@ -86,17 +91,14 @@ class Session:
         if self.journal is not None:
             self.controller.journal("session start")  # what this session starts from, doubts included
 
-        channel = opts.channel or new_virtual_channel()
         self.sim: SimRobot | None = None
-        self.sim_port: BusPort | None = None
         if opts.sim_robot is not None:
             self.sim = opts.sim_robot
-            self.sim_port = BusPort(open_bus("virtual", channel))
         elif opts.sim:
             kw = {} if opts.sim_protocol_version is None else {"protocol_version": opts.sim_protocol_version}
             self.sim = SimRobot(cfg, {k: np.array(v) for k, v in q0.items()}, **kw)
-            self.sim_port = BusPort(open_bus("virtual", channel))
-        host_bus = open_bus("virtual" if opts.sim else opts.interface, channel, cfg.bus.bitrate)
+        bus_faults = opts.scenario.bus if opts.scenario is not None else ()
+        self.sim_port, host = self._open_ports(wrapped=bool(bus_faults) or opts.wrap_host_bus is not None)
         self.fault_bus = None
         if opts.scenario is not None:
             from plc_ctrl.io.faultbus import FaultBus
@@ -105,14 +107,26 @@ class Session:
             if self.sim is None:
                 raise ValueError("a scenario needs the simulator (--sim)")
             apply_to_sim(opts.scenario, self.sim)
-            if opts.scenario.bus:
-                host_bus = self.fault_bus = FaultBus(host_bus, opts.scenario.bus, seed=opts.scenario.seed,
-                                                     clock=lambda: self.now_s)
+            if bus_faults:
+                host = self.fault_bus = FaultBus(host, bus_faults, seed=opts.scenario.seed, clock=lambda: self.now_s)
         if opts.wrap_host_bus is not None:
-            host_bus = opts.wrap_host_bus(host_bus)
-        self.host_port = BusPort(host_bus)
+            host = opts.wrap_host_bus(host)
+        self.host_port: Port = host if isinstance(host, ExchangePort) else BusPort(host)
         for n in self.notes:
             self._log({"t": 0.0, "event": "journal_warning", "level": "warning", "message": n})
+
+    def _open_ports(self, wrapped: bool) -> tuple[Port | None, Any]:
+        """(the sim's port, the host's port or bus). A simulator on no named channel talks to the
+        host through an in-process ``Exchange`` — to a python-can bus over it (``ExchangeBus``)
+        when a wrapper needs one (``wrapped``: a scenario's bus faults, ``wrap_host_bus``).
+        Otherwise python-can: hardware, a shared virtual channel, ``bus="python-can"``."""
+        opts = self.opts
+        if self.sim is not None and opts.channel is None and opts.bus != "python-can":
+            ex = Exchange()
+            return ex.sim, (ExchangeBus(ex.host) if wrapped else ex.host)
+        channel = opts.channel or new_virtual_channel()
+        sim_port = BusPort(open_bus("virtual", channel)) if self.sim is not None else None
+        return sim_port, open_bus("virtual" if opts.sim else opts.interface, channel, self.cfg.bus.bitrate)
 
     def submit(self, goals: list[Goal]) -> None:
         self.controller.submit(goals)
