@@ -30,8 +30,10 @@ from .goals.kinds import KEEP_LOAD, DeclaredLoad, Goal, MoveJoint, Reconfigure, 
 from .nodes import NodeMonitor, NodeSupervisor
 from .locking import PENDING, Locking
 from .overload import TendonWatch
+from .setpoint_frames import SetpointFrames
 from .planner import moves_hold_problem, programmed_hold_problem
-from .states import JointModel, RobotModel, begin_trigger, make_joint_machine, make_robot_machine, phase_trigger
+from .states import (UNLOCKED, JointModel, RobotModel, begin_trigger, fire_group, make_joint_machine,
+                     make_robot_machine, phase_trigger)
 from .tendons import TendonDriver, tension_tolerance_n
 
 __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLoad", "NodeMonitor"]
@@ -50,6 +52,7 @@ class Controller:
                 self.joints[(c.name, j)] = JointModel(c.name, j)
         make_joint_machine(list(self.joints.values()))
         self._chain_joints = {c.name: [self.joints[(c.name, j)] for j in range(1, c.n_joints + 1)] for c in cfg.chains}
+        self._group_joints = {g.name: [self.joints[(c.name, j)] for j in g.joints] for c in cfg.chains for g in c.groups}
         self.supervisor = NodeSupervisor(cfg, self.event, clear_node_faults_at_start)
         self.nodes: dict[int, NodeMonitor] = self.supervisor.nodes
         self._group_of_node: dict[int, tuple[ChainConfig, TendonGroupConfig]] = {
@@ -65,6 +68,7 @@ class Controller:
         self.last_shaft_sent: dict[str, float] = {}
         self.holding = False  # after a fault every setpoint is HOLD at the measured state
         self._counter = 0
+        self._setpoint_frames_cache = SetpointFrames()
 
         self.goals: list[Goal] = []
         self._exec: Executor | None = None
@@ -593,18 +597,13 @@ class Controller:
     def release_group(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
         self.watch.restart(g)
         self.tendons[g.name].start_release(now_s, self.tendon_position(g))
-        for j in g.joints:
-            jm = self.joints[(chain.name, j)]
-            if jm.state == "LOCKED":  # type: ignore[attr-defined]  # (a slack group's joints are free already)
-                jm.release()  # type: ignore[attr-defined]
+        # (a slack group's joints are free already)
+        fire_group(self._group_joints[g.name], "release", only_from=("LOCKED",))
 
     def lock_group(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
         self.watch.restart(g)
         self.tendons[g.name].start_lock(now_s, self.tension(g))
-        for j in g.joints:
-            jm = self.joints[(chain.name, j)]
-            if jm.state not in ("LOCKED", "LOCKING"):  # type: ignore[attr-defined]
-                jm.lock()  # type: ignore[attr-defined]
+        fire_group(self._group_joints[g.name], "lock", only_from=UNLOCKED)
 
     def advance_lock(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float, since_s: float) -> str:
         """One tick of a lock begun at ``since_s`` (``locking.Locking``): one of ``locking.PENDING``,
@@ -640,11 +639,9 @@ class Controller:
         for j in g.joints:
             teeth[j] = self.estimate.snap(chain.name, j)
             self.estimate.in_motion.discard((chain.name, j))
-            jm = self.joints[(chain.name, j)]
-            if jm.state != "LOCKED":  # type: ignore[attr-defined]
-                if jm.state != "LOCKING":  # type: ignore[attr-defined]
-                    jm.lock()  # type: ignore[attr-defined]
-                jm.locked()  # type: ignore[attr-defined]
+        joints = self._group_joints[g.name]
+        fire_group(joints, "lock", only_from=UNLOCKED)
+        fire_group(joints, "locked", only_from=("LOCKING",))
         self.event("joint_locked", chain=chain.name, joints=list(g.joints), group=g.name, state="LOCKED",
                    teeth=teeth, tension_n=round(self.tension(g), 2))
         self.journal("committed")
@@ -684,6 +681,7 @@ class Controller:
                            f"group is free and rotating (invariant 1)")
                 shaft_mode = {name: Mode.HOLD for name in shaft_mode}
         out = []
+        frames = self._setpoint_frames_cache
         counter = self._counter
         self._counter = (self._counter + 1) & 0xFF
         for c in self.cfg.chains:
@@ -698,8 +696,7 @@ class Controller:
                     self.event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
                 mode = Mode.HOLD if self.holding else drv.mode
                 tension = round(drv.tension_n, 2) if mode == Mode.TENSION else 0.0
-                out.append(encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(mode),
-                                  counter=counter, tension_n=tension))
+                out.append(frames.tendon(g.node_id, round(safe, 3), int(mode), counter, tension))
             mode = shaft_mode[c.name]
             if mode == Mode.HOLD:  # the value only has to be near the motor (the node checks jumps)
                 measured = self.nodes[c.shaft.node_id].status.get("angle_rad")
@@ -709,8 +706,7 @@ class Controller:
             if shaft is None:
                 continue
             self.last_shaft_sent[c.name] = shaft
-            out.append(encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(mode),
-                              counter=counter))
+            out.append(frames.shaft(c.shaft.node_id, round(shaft, 5), int(mode), counter))
         return out
 
     def _shaft_mode(self, chain: ChainConfig) -> Mode:

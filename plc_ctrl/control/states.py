@@ -6,27 +6,33 @@ Robot level — a ``HierarchicalMachine``: CONNECTING (heartbeats, Identify) →
 STOPPING → STOPPED; any state → FAULT (latched); FAULT → CONNECTING only by an explicit clear.
 EXECUTING holds the running goal as a child state, one per goal kind, and a joint move's phases
 as grandchildren: ``EXECUTING_RECONFIGURE_RELEASE``, ``…_ROTATE``, ``…_LOCK``, ``…_VERIFY``
-(transitions' default separator ``_``). A trigger costs ~100 µs here, so the controller fires one
-only when the robot changes phase, never on a quiet tick.
+(transitions' default separator ``_``). The controller fires one only when the robot changes
+phase, never on a quiet tick.
 
-Joint level — one synchronous ``Machine`` over every joint model (a few µs a trigger): LOCKED →
-LOOSENING → FREE → ROTATING → LOCKING → LOCKED. A tendon group frees and locks all its joints
-together, so the controller triggers every joint of the group.
+Joint level — one synchronous ``Machine`` over every joint model: LOCKED → LOOSENING → FREE →
+ROTATING → LOCKING → LOCKED. A tendon group frees and locks all its joints together, so the
+controller triggers every joint of the group (``fire_group``).
+
+transitions defines both machines (and draws them); the models' trigger methods look the
+transition up in a table built from the same definitions (``use_trigger_table``): a
+HierarchicalMachine trigger costs ~100 µs, a table lookup about one.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from transitions import Machine
 from transitions.extensions import HierarchicalMachine
 
 JOINT_STATES = ["LOCKED", "LOOSENING", "FREE", "ROTATING", "LOCKING"]
+UNLOCKED = ("LOOSENING", "FREE", "ROTATING")  # the states a lock starts from
 JOINT_TRANSITIONS = [
     {"trigger": "release", "source": "LOCKED", "dest": "LOOSENING"},
     {"trigger": "freed", "source": "LOOSENING", "dest": "FREE"},
     {"trigger": "rotate", "source": "FREE", "dest": "ROTATING"},
-    {"trigger": "lock", "source": ["LOOSENING", "FREE", "ROTATING"], "dest": "LOCKING"},
+    {"trigger": "lock", "source": list(UNLOCKED), "dest": "LOCKING"},
     {"trigger": "locked", "source": "LOCKING", "dest": "LOCKED"},
     # a ring relocked tooth on tooth is pressed, not meshed: the shaft turns it into a gap
     {"trigger": "seat", "source": "LOCKING", "dest": "ROTATING"},
@@ -125,11 +131,84 @@ class RobotModel:
         return self.state.split("_", 1)[0]  # type: ignore[attr-defined]
 
 
-def make_joint_machine(joints: list[JointModel], machine_class: type = Machine, **kw: Any) -> Machine:
-    return machine_class(model=joints, states=JOINT_STATES, transitions=JOINT_TRANSITIONS, initial="LOCKED",
-                         after_state_change="record_state", auto_transitions=False, **kw)
+def make_joint_machine(joints: list[JointModel], machine_class: type = Machine, fast: bool = True,
+                       **kw: Any) -> Machine:
+    m = machine_class(model=joints, states=JOINT_STATES, transitions=JOINT_TRANSITIONS, initial="LOCKED",
+                      after_state_change="record_state", auto_transitions=False, **kw)
+    if fast:
+        table = trigger_table(JOINT_TRANSITIONS, JOINT_STATES)
+        for joint in joints:
+            use_trigger_table(joint, table)
+    return m
 
 
-def make_robot_machine(robot: RobotModel, machine_class: type = HierarchicalMachine, **kw: Any) -> Machine:
-    return machine_class(model=robot, states=robot_states(), transitions=robot_transitions(), initial="CONNECTING",
-                         after_state_change="record_state", auto_transitions=False, **kw)
+def make_robot_machine(robot: RobotModel, machine_class: type = HierarchicalMachine, fast: bool = True,
+                       **kw: Any) -> Machine:
+    m = machine_class(model=robot, states=robot_states(), transitions=robot_transitions(), initial="CONNECTING",
+                      after_state_change="record_state", auto_transitions=False, **kw)
+    if fast:
+        use_trigger_table(robot, trigger_table(robot_transitions(), state_names(robot_states())))
+    return m
+
+
+# -- triggers without the machine's search --------------------------------------------------------
+# transitions resolves every trigger anew (a HierarchicalMachine walks the state's ancestry): ~100 µs
+# for the robot, ~8 µs a joint. These machines have no conditions and one callback (record_state
+# after every change), so a trigger is a function of (state, trigger): the table below, which
+# tests/test_state_machine.py holds to the machine on every pair. A pair not in it goes to the
+# machine, which raises its MachineError.
+
+
+def state_names(states: list[Any], prefix: str = "") -> list[str]:
+    """Every state's full name (``EXECUTING_RECONFIGURE_ROTATE``), parents before children."""
+    out = []
+    for st in states:
+        name = prefix + (st if isinstance(st, str) else st["name"])
+        out.append(name)
+        if not isinstance(st, str):
+            out += state_names(st.get("children", []), name + "_")
+    return out
+
+
+def trigger_table(transitions: list[dict[str, Any]], states: list[str]) -> dict[tuple[str, str], str]:
+    """(state, trigger) → the state it goes to. A transition from a state is one from each of its
+    descendants too; where several match, the one from the nearest ancestor (the state itself
+    first) wins, and of those the first defined — as a HierarchicalMachine resolves it."""
+    best: dict[tuple[str, str], tuple[int, str]] = {}
+    for t in transitions:
+        sources = [t["source"]] if isinstance(t["source"], str) else t["source"]
+        for src in sources:
+            depth = src.count("_")
+            for st in states:
+                if st != src and not st.startswith(src + "_"):
+                    continue
+                key = (st, t["trigger"])
+                if key not in best or depth > best[key][0]:
+                    best[key] = (depth, t["dest"])
+    return {k: dest for k, (_, dest) in best.items()}
+
+
+def use_trigger_table(model: Any, table: dict[tuple[str, str], str]) -> None:
+    """Replace the trigger methods the machine bound on ``model`` (``model.release()``,
+    ``model.trigger("release")``) with lookups in ``table``."""
+    slow = {trig: getattr(model, trig) for _, trig in table}
+    slow_trigger = model.trigger
+
+    def fire(trigger: str) -> bool:
+        dest = table.get((model.state, trigger))
+        if dest is None:  # not a transition from here: the machine says so
+            return slow[trigger]() if trigger in slow else slow_trigger(trigger)
+        model.state = dest
+        model.record_state()
+        return True
+
+    for trig in slow:
+        setattr(model, trig, functools.partial(fire, trig))
+    model.trigger = fire
+
+
+def fire_group(joints: list[JointModel], trigger: str, only_from: tuple[str, ...] | None = None) -> None:
+    """Fire ``trigger`` on every joint of a tendon group (those in ``only_from``, if given), in order."""
+    for jm in joints:
+        if only_from is None or jm.state in only_from:  # type: ignore[attr-defined]
+            jm.trigger(trigger)  # type: ignore[attr-defined]
