@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_protocol import Mode
 from plc_ctrl.config import ChainConfig
 
 from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
@@ -81,6 +82,7 @@ class SimChain:
         self.update_tensions()
         self.engaged = self._engaged_now()
         self.q_rad[self.engaged] = np.round(self.q_rad[self.engaged] / self.tooth_rad) * self.tooth_rad
+        self._settled: tuple | None = None  # see _quiet_step
 
     def effective_slack_mm(self) -> np.ndarray:
         """Per group: the actuator position at which its tendon becomes taut.
@@ -135,6 +137,9 @@ class SimChain:
         """One physics step. The nodes move on the tensions of the previous step (what their
         load cells last read); the tensions are then set once, after this step's loads and
         perching, so that the state a step ends with is consistent."""
+        quiet = self._quiet_step(dt_s)
+        if quiet is not None:
+            return quiet
         for node in self.tendons.values():
             node.move(dt_s)
         was_lifted = self.load_state.lifted
@@ -194,7 +199,51 @@ class SimChain:
         self.shaft.torque_nmm = k * self.twist_rad
         at_limit = abs(self.shaft.torque_nmm) >= self.shaft.torque_limit_nmm - 1e-9
         self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
+        self._note_if_settled(free_joints)
         return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
+
+    # -- quiet steps -------------------------------------------------------------------------
+    # Most steps of a locked, idle chain change nothing. Such a step is recognised before any
+    # array is touched and does only what step() would: zero the velocities, re-check the limits.
+
+    def _tension_inputs(self) -> tuple:
+        """What the tensions and engagement depend on, apart from the (settled) loads and perches."""
+        return tuple(n.position_mm for n in self.tendons.values()), self.snapped.tobytes()
+
+    def _note_if_settled(self, free_joints: tuple[int, ...]) -> None:
+        """After a full step: remember its tension inputs if it ended with every ring meshed, none
+        perched or lifted, and no load rise — a state a quiet step leaves as it is."""
+        self._settled = None
+        if (not free_joints and not self.loads and not self.perched.any() and not self.load_state.lifted.any()
+                and not self._rise_n.any()):
+            self._settled = self._tension_inputs()
+
+    def _quiet_step(self, dt_s: float) -> PlantStep | None:
+        """step() when nothing moves: the chain as a settled full step left it (see
+        _note_if_settled), no loads since, no tendon in TENSION mode or off its target, the shaft
+        at its target and within its torque limit. Else None (take the full step)."""
+        if self._settled is None or self.loads:
+            return None
+        for n in self.tendons.values():
+            if not (n.stuck or dt_s <= 0 or (n.mode != Mode.TENSION and n.position_mm == n.target_mm)):
+                return None
+        shaft = self.shaft
+        k = self.cfg.shaft.torsional_stiffness_nmm_per_rad
+        want = shaft.wanted_step_rad(dt_s)
+        max_twist = shaft.torque_limit_nmm / k
+        twist = max(-max_twist, min(max_twist, self.twist_rad + want))
+        motor_delta = twist - self.twist_rad
+        if want != 0.0 or motor_delta != 0.0 or self._tension_inputs() != self._settled:
+            return None
+        for node in self.tendons.values():
+            node.move(dt_s)  # a zero step: it only zeroes the velocity
+            node.check_limits()
+        self.twist_rad = twist
+        shaft.angle_rad += motor_delta
+        shaft.velocity_rad_s = motor_delta / dt_s if dt_s > 0 else 0.0
+        shaft.torque_nmm = k * twist
+        shaft.update_stall(False, dt_s)  # not short of a target: there is none
+        return PlantStep(self.cfg.name, motor_delta, 0.0, (), None, False)
 
     def turn_by_hand(self, joint: int, delta_rad: float, now_s: float) -> bool:
         """Someone turns a joint: it gives only if its ring is not meshed. The shaft, fixed to the
