@@ -189,6 +189,16 @@ class BusConfig:
     node_watchdog_s: float
 
 
+# SCHED_FIFO priority of plcd --rt: below the 50 of PREEMPT_RT's threaded interrupt handlers, so
+# the CAN interrupt that brings the status frames is never held off by the loop it feeds
+DEFAULT_RT_PRIORITY = 40
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    priority: int = DEFAULT_RT_PRIORITY  # SCHED_FIFO priority of the loop under plcd --rt (1..99)
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     path: str
@@ -198,6 +208,7 @@ class RobotConfig:
     safety: SafetyConfig
     chains: tuple[ChainConfig, ...]
     stiffness_presets_n: tuple[tuple[str, float], ...] = ()  # name → lock tension, N (config order)
+    realtime: RealtimeConfig = RealtimeConfig()
 
     @property
     def period_s(self) -> float:
@@ -465,6 +476,12 @@ def _read_bus(r: Reader) -> BusConfig:
     return b
 
 
+def _read_realtime(r: Reader) -> RealtimeConfig:
+    rt = RealtimeConfig(priority=r.integer("priority", DEFAULT_RT_PRIORITY, lo=1, hi=99))
+    r.finish()
+    return rt
+
+
 def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
     r = Reader(path, "", data)
     name = r.name("name")
@@ -476,6 +493,7 @@ def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
         r.fail("must list at least one chain", "chains")
     chains = [_read_chain(r.item("chains", i, c)) for i, c in enumerate(chains_raw)]
     presets = _read_presets(r, chains)
+    realtime = _read_realtime(r.child("realtime", {}))
     r.finish()
     seen_chain: dict[str, int] = {}
     for i, c in enumerate(chains):
@@ -494,7 +512,7 @@ def parse_config(data: Any, path: str = "<config>") -> RobotConfig:
         r.fail(f"must be at least three control periods ({_fmt(3.0 / rate)} s at {_fmt(rate)} Hz), "
                f"got {_fmt(bus.node_watchdog_s)}", "bus.node_watchdog_s")
     return RobotConfig(path=path, name=name, control_rate_hz=rate, bus=bus, safety=safety, chains=tuple(chains),
-                       stiffness_presets_n=presets)
+                       stiffness_presets_n=presets, realtime=realtime)
 
 
 RESERVED_TENSIONS = ("slack", "auto")  # tension_n words a task may use besides preset names

@@ -3,7 +3,9 @@
 - ``--sim --run TASK``: lockstep on a virtual clock, as fast as the CPU allows; exits when done.
 - otherwise: real time on ``time.monotonic()``, one tick per control period at absolute
   deadlines (read → update → write), lateness and compute time measured, overruns counted and
-  skipped (never bunched); SIGINT/SIGTERM stop cleanly with all joints locked.
+  skipped (never bunched); SIGINT/SIGTERM stop cleanly with all joints locked. The loop sleeps
+  until ~200 µs before each deadline (a timerfd, plc_ctrl/realtime.py) and spins the rest;
+  ``--rt`` asks for SCHED_FIFO, locked memory and a frozen GC, ``--cpu N`` pins it.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.io.eventlog import EventLog
 from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
+from plc_ctrl.realtime import RealtimeGrant, RealtimeRequest, Waker, apply_realtime, collect_garbage_if_due
 from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.signals import Signals
@@ -31,8 +34,6 @@ from plc_ctrl.tasks import Task, load_task
 EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_USAGE = 2
-
-SPIN_S = 0.0015  # asyncio wakes ~0.6 ms late here (epoll rounds to ms): sleep short, spin the rest
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,43 +53,90 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="with --sim --run: run on the wall clock, not lockstep")
     p.add_argument("--duration-s", type=float, help="real-time mode: stop by itself after this long")
     p.add_argument("--max-sim-s", type=float, default=600.0, help="lockstep: give up after this much virtual time")
+    p.add_argument("--rt", action="store_true",
+                   help="real-time loop: SCHED_FIFO at the config's realtime.priority, memory locked, GC frozen "
+                        "(each refused with one line when not permitted; plcd carries on without it)")
+    p.add_argument("--cpu", type=int, metavar="N", help="real-time loop: pin it to CPU N")
     return p
 
 
 class LoopTiming:
-    """Per-tick lateness and compute time; overruns counted."""
+    """Per-tick lateness and compute time (percentiles over the last ``window`` ticks, kept in
+    arrays allocated up front; the maxima over the whole run), overruns counted, and the loop
+    thread's CPU use between ``start`` and ``stop``."""
 
-    def __init__(self, period_s: float):
+    def __init__(self, period_s: float, window: int = 1 << 19):
         self.period_s = period_s
-        self.lateness_s: list[float] = []
-        self.compute_s: list[float] = []
+        self.ticks = 0
+        self._lateness_s = np.zeros(window)
+        self._compute_s = np.zeros(window)
+        self._max_s = [0.0, 0.0]
         self.overruns = 0
         self.skipped_ticks = 0
+        self.waker = ""
+        self.grant: RealtimeGrant | None = None
+        self._wall_s = self._cpu_s = 0.0
+
+    def start(self) -> None:
+        self._wall_s, self._cpu_s = time.monotonic(), time.thread_time()
+
+    def stop(self) -> None:
+        self._wall_s, self._cpu_s = time.monotonic() - self._wall_s, time.thread_time() - self._cpu_s
+
+    def record(self, lateness_s: float, compute_s: float) -> None:
+        i = self.ticks % len(self._compute_s)
+        self._lateness_s[i] = lateness_s
+        self._compute_s[i] = compute_s
+        self._max_s = [max(self._max_s[0], lateness_s), max(self._max_s[1], compute_s)]
+        self.ticks += 1
 
     def report(self) -> dict[str, Any]:
-        def pct(xs: list[float]) -> dict[str, float]:
-            if not xs:
+        n = min(self.ticks, len(self._compute_s))
+
+        def pct(xs: np.ndarray, max_s: float) -> dict[str, float]:
+            if not n:
                 return {}
-            a = np.asarray(xs) * 1e3
+            a = xs[:n] * 1e3
             return {"p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
-                    "max_ms": round(float(a.max()), 3)}
+                    "max_ms": round(max_s * 1e3, 3)}
 
-        return {"period_ms": round(self.period_s * 1e3, 3), "ticks": len(self.compute_s),
-                "lateness": pct(self.lateness_s), "compute": pct(self.compute_s),
-                "overruns": self.overruns, "skipped_ticks": self.skipped_ticks}
+        out: dict[str, Any] = {
+            "period_ms": round(self.period_s * 1e3, 3), "ticks": self.ticks,
+            "lateness": pct(self._lateness_s, self._max_s[0]), "compute": pct(self._compute_s, self._max_s[1]),
+            "overruns": self.overruns, "skipped_ticks": self.skipped_ticks,
+            "cpu_percent": round(100.0 * self._cpu_s / self._wall_s, 1) if self._wall_s > 0 else None,
+            "waker": self.waker}
+        if n < self.ticks:
+            out["percentiles_over_last_ticks"] = n
+        if self.grant is not None:
+            out["realtime"] = self.grant.report()
+        return out
 
 
-async def _sleep_until(deadline: float) -> None:
+async def _sleep_until(deadline: float, waker: Waker) -> None:
     # always yield once, so signal handlers and other tasks run even when every tick is tight
-    await asyncio.sleep(max(0.0, deadline - time.monotonic() - SPIN_S))
+    await waker.wait_until(deadline - waker.margin_s)
     while time.monotonic() < deadline:
         pass
 
 
-async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None) -> LoopTiming:
+def _start_realtime(session: Session, rt: RealtimeRequest | None, timing: LoopTiming) -> tuple[RealtimeGrant, Waker]:
+    """The loop's kernel requests (each refusal one line on stderr and in the log) and its waker."""
+    grant = apply_realtime(rt or RealtimeRequest())
+    for line in grant.refused:
+        print(f"plcd: {line}", file=sys.stderr)
+        session._log({"t": 0.0, "event": "realtime_refused", "level": "warning", "message": line})
+    waker = Waker()
+    timing.grant, timing.waker = grant, waker.kind
+    return grant, waker
+
+
+async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None,
+                       rt: RealtimeRequest | None = None) -> LoopTiming:
     c = session.controller
     period = session.cfg.period_s
     timing = LoopTiming(period)
+    grant, waker = _start_realtime(session, rt, timing)
     loop = asyncio.get_running_loop()
     signals = signals or Signals()
 
@@ -114,15 +162,15 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
     t0 = time.monotonic()
     k = 0
     fault_since: float | None = None
+    timing.start()
     try:
         while True:
             deadline = t0 + k * period
-            await _sleep_until(deadline)
+            await _sleep_until(deadline, waker)
             woke = time.monotonic()
-            timing.lateness_s.append(woke - deadline)
             session.tick(woke - t0)
             done = time.monotonic()
-            timing.compute_s.append(done - woke)
+            timing.record(woke - deadline, done - woke)
             if c.state == "STOPPED":
                 break
             if c.state == "FAULT":
@@ -144,7 +192,12 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
                 missed = int((done - t0) / period) - k + 1  # deadlines already gone: skip, never bunch
                 timing.skipped_ticks += missed
                 k += missed
+            else:
+                collect_garbage_if_due(grant, t0 + k * period - waker.margin_s - time.monotonic())
     finally:
+        timing.stop()
+        waker.close()
+        grant.restore()
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
     return timing
@@ -189,8 +242,19 @@ def _deg(q: list[float]) -> str:
 def _argument_problem(args: argparse.Namespace) -> str | None:
     """One line saying what is wrong with the numeric and path arguments, or None."""
     problem = (argument_problem("--duration-s", args.duration_s, lo=0, lo_open=True)
-               or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True))
+               or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True) or _realtime_flags_problem(args))
     return problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
+
+
+def _realtime_flags_problem(args: argparse.Namespace) -> str | None:
+    if not (args.rt or args.cpu is not None):
+        return None
+    if args.sim and args.run and not args.realtime:
+        return f"{'--rt' if args.rt else '--cpu'} is for the real-time loop; a --sim --run task runs lockstep (add --realtime)"
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if args.cpu is not None and args.cpu not in allowed:
+        return f"--cpu {args.cpu}: not a CPU plcd may run on (allowed: {', '.join(map(str, allowed)) or 'none'})"
+    return None
 
 
 def _state_dir_problem(state_dir: Path) -> str | None:
@@ -272,7 +336,8 @@ def run(argv: list[str] | None, signals: Signals) -> int:
             result = run_lockstep(session, args.max_sim_s, signals)
         else:
             session.exit_when_idle = task is not None  # type: ignore[attr-defined]
-            timing = asyncio.run(run_realtime(session, args.duration_s, signals))
+            rt = RealtimeRequest(rt=args.rt, cpu=args.cpu, priority=cfg.realtime.priority)
+            timing = asyncio.run(run_realtime(session, args.duration_s, signals, rt))
             result = session.summary()
             result["loop"] = timing.report()
         result["wall_s"] = round(time.monotonic() - wall0, 3)
