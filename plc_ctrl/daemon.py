@@ -61,16 +61,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class LoopTiming:
-    """Per-tick lateness and compute time (percentiles over the last ``window`` ticks, kept in
-    arrays allocated up front; the maxima over the whole run), overruns counted, and the loop
-    thread's CPU use between ``start`` and ``stop``."""
+    """Per tick: lateness (woken after the deadline), compute time, and the time spun before the
+    deadline (percentiles over the last ``window`` ticks, kept in arrays allocated up front; the
+    maxima over the whole run); overruns counted; the loop thread's CPU use between ``start`` and
+    ``stop``."""
+
+    PARTS = ("lateness", "compute", "spin")
 
     def __init__(self, period_s: float, window: int = 1 << 19):
         self.period_s = period_s
         self.ticks = 0
-        self._lateness_s = np.zeros(window)
-        self._compute_s = np.zeros(window)
-        self._max_s = [0.0, 0.0]
+        self._s = np.zeros((len(self.PARTS), window))
+        self._max_s = np.zeros(len(self.PARTS))
         self.overruns = 0
         self.skipped_ticks = 0
         self.waker = ""
@@ -83,29 +85,28 @@ class LoopTiming:
     def stop(self) -> None:
         self._wall_s, self._cpu_s = time.monotonic() - self._wall_s, time.thread_time() - self._cpu_s
 
-    def record(self, lateness_s: float, compute_s: float) -> None:
-        i = self.ticks % len(self._compute_s)
-        self._lateness_s[i] = lateness_s
-        self._compute_s[i] = compute_s
-        self._max_s = [max(self._max_s[0], lateness_s), max(self._max_s[1], compute_s)]
+    def record(self, lateness_s: float, compute_s: float, spin_s: float) -> None:
+        column = self._s[:, self.ticks % self._s.shape[1]]
+        column[:] = (lateness_s, compute_s, spin_s)
+        np.maximum(self._max_s, column, out=self._max_s)
         self.ticks += 1
 
     def report(self) -> dict[str, Any]:
-        n = min(self.ticks, len(self._compute_s))
+        n = min(self.ticks, self._s.shape[1])
 
-        def pct(xs: np.ndarray, max_s: float) -> dict[str, float]:
+        def pct(i: int) -> dict[str, float]:
             if not n:
                 return {}
-            a = xs[:n] * 1e3
+            a = self._s[i, :n] * 1e3
             return {"p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
-                    "max_ms": round(max_s * 1e3, 3)}
+                    "max_ms": round(float(self._max_s[i]) * 1e3, 3)}
 
-        out: dict[str, Any] = {
-            "period_ms": round(self.period_s * 1e3, 3), "ticks": self.ticks,
-            "lateness": pct(self._lateness_s, self._max_s[0]), "compute": pct(self._compute_s, self._max_s[1]),
+        out: dict[str, Any] = {"period_ms": round(self.period_s * 1e3, 3), "ticks": self.ticks}
+        out.update({part: pct(i) for i, part in enumerate(self.PARTS)})
+        out.update({
             "overruns": self.overruns, "skipped_ticks": self.skipped_ticks,
             "cpu_percent": round(100.0 * self._cpu_s / self._wall_s, 1) if self._wall_s > 0 else None,
-            "waker": self.waker}
+            "waker": self.waker})
         if n < self.ticks:
             out["percentiles_over_last_ticks"] = n
         if self.grant is not None:
@@ -113,11 +114,14 @@ class LoopTiming:
         return out
 
 
-async def _sleep_until(deadline: float, waker: Waker) -> None:
+async def _sleep_until(deadline: float, waker: Waker) -> float:
+    """Sleep to ``waker.margin_s`` before the deadline, spin the rest; how long it spun."""
     # always yield once, so signal handlers and other tasks run even when every tick is tight
     await waker.wait_until(deadline - waker.margin_s)
+    spin_from = time.monotonic()
     while time.monotonic() < deadline:
         pass
+    return max(0.0, deadline - spin_from)
 
 
 def _start_realtime(session: Session, rt: RealtimeRequest | None, timing: LoopTiming) -> tuple[RealtimeGrant, Waker]:
@@ -126,7 +130,7 @@ def _start_realtime(session: Session, rt: RealtimeRequest | None, timing: LoopTi
     for line in grant.refused:
         print(f"plcd: {line}", file=sys.stderr)
         session._log({"t": 0.0, "event": "realtime_refused", "level": "warning", "message": line})
-    waker = Waker()
+    waker = Waker(grant.request.timerfd)
     timing.grant, timing.waker = grant, waker.kind
     return grant, waker
 
@@ -166,11 +170,11 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
     try:
         while True:
             deadline = t0 + k * period
-            await _sleep_until(deadline, waker)
+            spun = await _sleep_until(deadline, waker)
             woke = time.monotonic()
             session.tick(woke - t0)
             done = time.monotonic()
-            timing.record(woke - deadline, done - woke)
+            timing.record(woke - deadline, done - woke, spun)
             if c.state == "STOPPED":
                 break
             if c.state == "FAULT":

@@ -49,6 +49,7 @@ class RealtimeRequest:
     rt: bool = False  # SCHED_FIFO at priority, memory locked, GC frozen
     cpu: int | None = None  # pin the loop's thread to this CPU
     priority: int = 40
+    timerfd: bool = True  # False: wait with asyncio.sleep (the loop before the timerfd, for comparison)
 
 
 @dataclass

@@ -22,7 +22,7 @@ from plc_ctrl.runtime import Session, SessionOptions
 
 from .conftest import ROOT, config_path
 
-LOOP_KEYS = {"period_ms", "ticks", "lateness", "compute", "overruns", "skipped_ticks", "cpu_percent", "waker",
+LOOP_KEYS = {"period_ms", "ticks", "lateness", "compute", "spin", "overruns", "skipped_ticks", "cpu_percent", "waker",
              "realtime"}
 GRANT_KEYS = {"scheduler", "priority", "cpu", "memory_locked", "gc_frozen", "refused", "gc_collections", "gc_forced"}
 
@@ -30,7 +30,7 @@ GRANT_KEYS = {"scheduler", "priority", "cpu", "memory_locked", "gc_frozen", "ref
 def check_loop_report(loop: dict, period_ms: float) -> None:
     assert LOOP_KEYS <= set(loop)
     assert loop["period_ms"] == period_ms and loop["ticks"] > 10
-    for part in ("lateness", "compute"):
+    for part in ("lateness", "compute", "spin"):
         p = loop[part]
         assert set(p) == {"p50_ms", "p99_ms", "max_ms"}
         assert 0.0 <= p["p50_ms"] <= p["p99_ms"] <= p["max_ms"]

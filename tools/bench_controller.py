@@ -1,30 +1,45 @@
 """Benchmark: the control loop's cost. Prints JSON.
 
-For every shipped config, one lockstep run of a one-tooth move of each chain's last joint:
-controller compute per tick (Controller.step alone, median / p99 / max), the whole tick (sim +
-bus + controller), and how much faster than real time lockstep runs. Then what one trigger of
-each state machine costs (``triggers``): the robot's hierarchical machine fires only on a phase
-change, so it shows in p99 and max, not in the median.
+For every shipped config (``results``), lockstep runs of a one-tooth move of each chain's last
+joint: controller compute per tick (Controller.step alone, median / p99 / max), the whole tick
+(sim + bus + controller), and how much faster than real time lockstep runs — through the
+in-process exchange lockstep uses, and through python-can's virtual bus (the old path,
+``..._python_can``) in the same run. Lockstep is deterministic, so the runs repeat the same ticks:
+a tick's figure is its median over the runs (the machine is shared: this drops a tick preempted
+in one run), a speedup is the best run's. ``tasks``: the same two speedups for the shipped task
+files. ``triggers``: one trigger of each state machine through the trigger tables the controller
+uses and through transitions itself (``..._transitions``), and the trigger of a 13-joint tendon
+group (the pipe robot's rear group) both ways.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from plc_ctrl.config import load_config
+from plc_ctrl.config import RobotConfig, load_config
 from plc_ctrl.control.controller import MoveJoint
-from plc_ctrl.runtime import Session, SessionOptions
+from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
+from plc_ctrl.tasks import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
+BUSES = {"exchange": "auto", "python_can": "python-can"}
 
 
-def bench(config: Path) -> dict:
-    cfg = load_config(config)
-    session = Session(cfg, SessionOptions())
+def stats(xs) -> dict:
+    a = np.asarray(xs) * 1e6
+    return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1),
+            "max_us": round(float(a.max()), 1)}
+
+
+def one_run(cfg: RobotConfig, bus: str) -> tuple[list[float], list[float], int, float, str]:
+    """(Controller.step per tick, whole tick per tick, ticks, wall s, end state) of one lockstep run."""
+    session = Session(cfg, SessionOptions(bus=bus))
     c = session.controller
     step_s: list[float] = []
     inner = c.step
@@ -49,50 +64,109 @@ def bench(config: Path) -> dict:
             c.request_stop()
     wall = time.perf_counter() - wall0
     session.close()
+    return step_s, tick_s, k, wall, c.state
 
-    def stats(xs):
-        a = np.asarray(xs) * 1e6
-        return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1),
-                "max_us": round(float(a.max()), 1)}
 
-    return {"config": config.name, "control_rate_hz": cfg.control_rate_hz, "ticks": k, "state": c.state,
-            "controller_step": stats(step_s), "whole_tick": stats(tick_s),
+def bench(config: Path, runs: int) -> dict:
+    cfg = load_config(config)
+    got: dict[str, list] = {name: [] for name in BUSES}
+    for _ in range(runs):  # interleaved, so both paths see the same machine
+        for name, bus in BUSES.items():
+            got[name].append(one_run(cfg, bus))
+    step, tick, k, _, state = got["exchange"][0]
+    per_tick = {name: (np.median([r[0] for r in rs], axis=0), np.median([r[1] for r in rs], axis=0))
+                for name, rs in got.items()}
+    best = {name: max(k * cfg.period_s / r[3] for r in rs) for name, rs in got.items()}
+    return {"config": config.name, "control_rate_hz": cfg.control_rate_hz, "ticks": k, "state": state,
+            "controller_step": stats(per_tick["exchange"][0]), "whole_tick": stats(per_tick["exchange"][1]),
+            "whole_tick_python_can": stats(per_tick["python_can"][1]),
             "period_us": round(1e6 * cfg.period_s, 1),
-            "lockstep_speedup": round(k * cfg.period_s / wall, 1)}
+            "lockstep_speedup": round(best["exchange"], 1),
+            "lockstep_speedup_python_can": round(best["python_can"], 1)}
+
+
+TASK_CONFIGS = {"arm_reconfigure": "five_unit_arm.yaml", "gripper_fingertip": "gripper.yaml",
+                "pipe_front": "pipe_robot.yaml", "pipe_screw": "pipe_robot.yaml"}
+
+
+def bench_task(task_path: Path, runs: int) -> dict:
+    cfg = load_config(ROOT / "config" / TASK_CONFIGS[task_path.stem])
+    task = load_task(task_path, cfg, starting_estimate(cfg, None)[0])
+    best: dict[str, float] = {}
+    for _ in range(runs):
+        for name, bus in BUSES.items():
+            session = Session(cfg, SessionOptions(bus=bus))
+            session.submit(list(task.goals))
+            t0 = time.perf_counter()
+            r = run_lockstep(session)
+            wall = time.perf_counter() - t0
+            session.close()
+            assert r["state"] == "STOPPED", (task_path.name, r["fault"])
+            best[name] = max(best.get(name, 0.0), r["sim_s"] / wall)
+    return {"task": task_path.name, "config": cfg.name, "sim_s": r["sim_s"], "ticks": r["ticks"],
+            "lockstep_speedup": round(best["exchange"], 1),
+            "lockstep_speedup_python_can": round(best["python_can"], 1)}
+
+
+def _per_trigger_us(fire, rounds: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(rounds):
+        fire()
+    return (time.perf_counter() - t0) / rounds * 1e6
 
 
 def bench_triggers(rounds: int = 2000) -> dict:
-    """What one trigger of each machine costs: the robot's hierarchical machine (a phase change)
-    and the joints' machine (one joint of a 16-joint model list)."""
-    from plc_ctrl.control.states import JointModel, RobotModel, make_joint_machine, make_robot_machine
+    """What one trigger costs: the robot's hierarchical machine (a phase change), one joint of a
+    16-joint model list, and a 13-joint group (fire_group), through the tables and through
+    transitions."""
+    from plc_ctrl.control.states import JointModel, RobotModel, fire_group, make_joint_machine, make_robot_machine
 
-    robot = RobotModel()
-    make_robot_machine(robot)
-    for t in ("connected", "configured", "enabled", "prepared"):
-        robot.trigger(t)
-    cycle = ("begin_reconfigure", "reconfigure_release", "reconfigure_rotate", "reconfigure_lock",
-             "reconfigure_verify", "finish")
-    t0 = time.perf_counter()
-    for _ in range(rounds):
-        for t in cycle:
+    out: dict[str, float] = {}
+    for fast, suffix in ((True, ""), (False, "_transitions")):
+        robot = RobotModel()
+        make_robot_machine(robot, fast=fast)
+        for t in ("connected", "configured", "enabled", "prepared"):
             robot.trigger(t)
-        robot.history.clear()
-    hsm_us = (time.perf_counter() - t0) / (rounds * len(cycle)) * 1e6
-    joints = [JointModel("c", j) for j in range(1, 17)]
-    make_joint_machine(joints)
-    jm = joints[0]
-    cycle_j = ("release", "freed", "rotate", "lock", "locked")
-    t0 = time.perf_counter()
-    for _ in range(rounds):
-        for t in cycle_j:
-            jm.trigger(t)
-        jm.history.clear()
-    joint_us = (time.perf_counter() - t0) / (rounds * len(cycle_j)) * 1e6
-    return {"robot_hsm_trigger_us": round(hsm_us, 1), "joint_machine_trigger_us": round(joint_us, 1)}
+        cycle = ("begin_reconfigure", "reconfigure_release", "reconfigure_rotate", "reconfigure_lock",
+                 "reconfigure_verify", "finish")
+
+        def robot_cycle():
+            for t in cycle:
+                robot.trigger(t)
+            robot.history.clear()
+
+        joints = [JointModel("c", j) for j in range(1, 17)]
+        make_joint_machine(joints, fast=fast)
+        jm = joints[0]
+        cycle_j = ("release", "freed", "rotate", "lock", "locked")
+
+        def joint_cycle():
+            for t in cycle_j:
+                jm.trigger(t)
+            jm.history.clear()
+
+        group = joints[:13]
+        cycle_g = ("release", "freed", "lock", "locked")
+
+        def group_cycle():
+            for t in cycle_g:
+                fire_group(group, t)
+            for j in group:
+                j.history.clear()
+
+        out[f"robot_hsm_trigger_us{suffix}"] = round(_per_trigger_us(robot_cycle, rounds) / len(cycle), 1)
+        out[f"joint_machine_trigger_us{suffix}"] = round(_per_trigger_us(joint_cycle, rounds) / len(cycle_j), 1)
+        out[f"group13_trigger_us{suffix}"] = round(_per_trigger_us(group_cycle, rounds // 4) / len(cycle_g), 1)
+    return out
 
 
 def main() -> None:
-    print(json.dumps({"bench": "controller", "results": [bench(p) for p in sorted((ROOT / "config").glob("*.yaml"))],
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=3, help="lockstep runs per config and path (default 3)")
+    args = p.parse_args()
+    print(json.dumps({"bench": "controller", "runs": args.runs, "load_average_1min": round(os.getloadavg()[0], 2),
+                      "results": [bench(c, args.runs) for c in sorted((ROOT / "config").glob("*.yaml"))],
+                      "tasks": [bench_task(t, args.runs) for t in sorted((ROOT / "config" / "tasks").glob("*.yaml"))],
                       "triggers": bench_triggers()}, indent=2))
 
 

@@ -1,0 +1,49 @@
+"""The benchmarks' JSON keeps its shape (figures are not checked: they are the machine's)."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from .conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "tools"))
+bench_controller = pytest.importorskip("bench_controller")
+bench_scale = pytest.importorskip("bench_scale")
+bench_realtime = pytest.importorskip("bench_realtime")
+
+STEP = {"median_us", "p99_us", "max_us"}
+
+
+def test_bench_controller_results_and_triggers():
+    r = bench_controller.bench(ROOT / "config" / "gripper.yaml", runs=1)
+    assert r["state"] == "STOPPED" and r["config"] == "gripper.yaml"
+    assert set(r["controller_step"]) == set(r["whole_tick"]) == set(r["whole_tick_python_can"]) == STEP
+    assert r["lockstep_speedup"] > 0 and r["lockstep_speedup_python_can"] > 0
+    t = bench_controller.bench_task(ROOT / "config" / "tasks" / "gripper_fingertip.yaml", runs=1)
+    assert t["config"] == "gripper" and t["lockstep_speedup"] > 0 and t["lockstep_speedup_python_can"] > 0
+    trig = bench_controller.bench_triggers(rounds=8)
+    assert set(trig) == {f"{k}{s}" for k in ("robot_hsm_trigger_us", "joint_machine_trigger_us", "group13_trigger_us")
+                         for s in ("", "_transitions")}
+
+
+def test_bench_scale_generates_chains_past_the_bus_budget():
+    from plc_ctrl.busload import check_bus_budget
+    from plc_ctrl.config import ConfigError
+
+    cfg = bench_scale.chain_config(64)
+    assert (cfg.chains[0].n_joints, len(cfg.node_ids)) == (64, 65)
+    with pytest.raises(ConfigError):
+        check_bus_budget(cfg)  # which is why the bench bypasses it
+    r = bench_scale.bench(5, runs=1)
+    assert (r["units"], r["nodes"], r["state"]) == (5, 6, "STOPPED")
+    assert r["us_per_node_per_tick"] > 0
+
+
+def test_bench_realtime_reports_the_loop():
+    from plc_ctrl.realtime import RealtimeRequest
+
+    r = bench_realtime.one_loop(100, RealtimeRequest())
+    assert r["state"] == "STOPPED" and r["period_ms"] == 2.0
+    assert {"lateness", "compute", "spin", "overruns", "cpu_percent", "load_average_1min"} <= set(r)
