@@ -690,13 +690,9 @@ class Controller:
                 cmd = drv.position_mm
                 if cmd is None:
                     continue
-                safe = safety.clamp_tendon_position_mm(g, cmd)
-                if safe != cmd:
-                    self.stats["clamped_setpoints"] += 1
-                    self.event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
                 mode = Mode.HOLD if self.holding else drv.mode
-                tension = round(drv.tension_n, 2) if mode == Mode.TENSION else 0.0
-                out.append(frames.tendon(g.node_id, round(safe, 3), int(mode), counter, tension))
+                setpoint = (cmd, mode, drv.tension_n if mode == Mode.TENSION else 0.0)
+                out.append(frames.again(g.node_id, setpoint, counter) or self._tendon_frame(g, setpoint, counter))
             mode = shaft_mode[c.name]
             if mode == Mode.HOLD:  # the value only has to be near the motor (the node checks jumps)
                 measured = self.nodes[c.shaft.node_id].status.get("angle_rad")
@@ -706,8 +702,26 @@ class Controller:
             if shaft is None:
                 continue
             self.last_shaft_sent[c.name] = shaft
-            out.append(frames.shaft(c.shaft.node_id, round(shaft, 5), int(mode), counter))
+            setpoint = (shaft, mode)
+            f = frames.again(c.shaft.node_id, setpoint, counter)
+            if f is None:
+                f = encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(mode), counter=counter)
+                frames.remember(c.shaft.node_id, setpoint, f)
+            out.append(f)
         return out
+
+    def _tendon_frame(self, g: TendonGroupConfig, setpoint: tuple[float, Mode, float], counter: int) -> Frame:
+        """A group's TendonSetpoint: (commanded position, mode, tension) within invariant 2."""
+        cmd, mode, tension = setpoint
+        safe = safety.clamp_tendon_position_mm(g, cmd)
+        f = encode("TendonSetpoint", g.node_id, position_mm=round(safe, 3), mode=int(mode), counter=counter,
+                   tension_n=round(tension, 2) if mode == Mode.TENSION else 0.0)
+        if safe != cmd:  # counted and said every tick it is clamped: never sent again from memory
+            self.stats["clamped_setpoints"] += 1
+            self.event("setpoint_clamped", level="warning", group=g.name, asked_mm=cmd, sent_mm=safe)
+        else:
+            self._setpoint_frames_cache.remember(g.node_id, setpoint, f)
+        return f
 
     def _shaft_mode(self, chain: ChainConfig) -> Mode:
         """POSITION only while a joint of the chain is rotating; otherwise HOLD: the motor keeps

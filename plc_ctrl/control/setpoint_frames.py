@@ -3,16 +3,16 @@
 Every tick the controller sends each node a setpoint whose rolling counter advances; most ticks
 nothing else in it changes (a held tendon, a shaft in HOLD between status samples). The counter is
 one whole byte of the payload (an 8-bit unsigned signal on a byte boundary: checked on import by
-encoding, so a DBC where it is not turns this off), so a setpoint with the same values as the
-node's last one is that payload with the counter byte replaced — the bytes ``encode`` gives, for
-a fraction of its cost.
+encoding, so a DBC where it is not turns this off), so a setpoint made from the same values as
+the node's last one is that frame with the counter byte replaced — the bytes ``encode`` gives,
+for a fraction of its cost.
 """
 
 from __future__ import annotations
 
 import functools
 
-from firmware_protocol import Frame, encode
+from firmware_protocol import Frame, encode, split_id
 from firmware_protocol import _new_frame as new_frame  # Frame(can_id, data), filled slot by slot: faster
 
 _SAMPLES = {"TendonSetpoint": ({"position_mm": 4.5, "mode": 1, "tension_n": 12.5},
@@ -39,37 +39,21 @@ def counter_byte(name: str) -> int | None:
 
 
 class SetpointFrames:
-    """Per node, its last setpoint: the values, and the payload around the counter byte."""
+    """Per node, its last setpoint frame, the values it was made from, and its payload around the
+    counter byte."""
 
     def __init__(self) -> None:
-        self._tendon_byte = counter_byte("TendonSetpoint")
-        self._shaft_byte = counter_byte("ShaftSetpoint")
         self._last: dict[int, tuple[tuple, int, bytes, bytes]] = {}
 
-    def tendon(self, node_id: int, position_mm: float, mode: int, counter: int, tension_n: float) -> Frame:
-        values = (position_mm, mode, tension_n)
-        f = self._again(node_id, values, counter)
-        if f is None:
-            f = encode("TendonSetpoint", node_id, position_mm=position_mm, mode=mode, counter=counter,
-                       tension_n=tension_n)
-            self._remember(node_id, values, f, self._tendon_byte)
-        return f
-
-    def shaft(self, node_id: int, angle_rad: float, mode: int, counter: int) -> Frame:
-        values = (angle_rad, mode)
-        f = self._again(node_id, values, counter)
-        if f is None:
-            f = encode("ShaftSetpoint", node_id, angle_rad=angle_rad, mode=mode, counter=counter)
-            self._remember(node_id, values, f, self._shaft_byte)
-        return f
-
-    def _again(self, node_id: int, values: tuple, counter: int) -> Frame | None:
-        """The node's last setpoint with this counter, if its values are these."""
+    def again(self, node_id: int, values: tuple, counter: int) -> Frame | None:
+        """The node's last setpoint with this counter, if it was made from these values."""
         last = self._last.get(node_id)
         if last is None or last[0] != values:
             return None
         return new_frame(last[1], last[2] + _BYTE[counter] + last[3])
 
-    def _remember(self, node_id: int, values: tuple, f: Frame, byte: int | None) -> None:
+    def remember(self, node_id: int, values: tuple, frame: Frame) -> None:
+        """``frame`` (a setpoint for ``node_id``) was made from ``values``."""
+        byte = counter_byte(split_id(frame.can_id)[0])
         if byte is not None:
-            self._last[node_id] = (values, f.can_id, f.data[:byte], f.data[byte + 1:])
+            self._last[node_id] = (values, frame.can_id, frame.data[:byte], frame.data[byte + 1:])
