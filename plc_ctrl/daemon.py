@@ -3,7 +3,9 @@
 - ``--sim --run TASK``: lockstep on a virtual clock, as fast as the CPU allows; exits when done.
 - otherwise: real time on ``time.monotonic()``, one tick per control period at absolute
   deadlines (read → update → write), lateness and compute time measured, overruns counted and
-  skipped (never bunched); SIGINT/SIGTERM stop cleanly with all joints locked.
+  skipped (never bunched); SIGINT/SIGTERM stop cleanly with all joints locked. The loop sleeps
+  until ~200 µs before each deadline (a timerfd, plc_ctrl/realtime.py) and spins the rest;
+  ``--rt`` asks for SCHED_FIFO, locked memory and a frozen GC, ``--cpu N`` pins it.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.io.eventlog import EventLog, session_start_record
 from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
+from plc_ctrl.realtime import RealtimeGrant, RealtimeRequest, Waker, apply_realtime, collect_garbage_if_due
 from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.services import ServiceOptions, start_services
@@ -32,8 +35,6 @@ from plc_ctrl.tasks import Task, load_task
 EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_USAGE = 2
-
-SPIN_S = 0.0015  # asyncio wakes ~0.6 ms late here (epoll rounds to ms): sleep short, spin the rest
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,44 +57,94 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--socket", type=Path, help="serve the API here (default in real time: STATE_DIR/plcd.sock)")
     p.add_argument("--record", metavar="DIR", type=Path,
                    help="record the bus (DIR/can.log, candump format) and telemetry (DIR/telemetry.mcap)")
+    p.add_argument("--rt", action="store_true",
+                   help="real-time loop: SCHED_FIFO at the config's realtime.priority, memory locked, GC frozen "
+                        "(each refused with one line when not permitted; plcd carries on without it)")
+    p.add_argument("--cpu", type=int, metavar="N", help="real-time loop: pin it to CPU N")
     return p
 
 
 class LoopTiming:
-    """Per-tick lateness and compute time; overruns counted."""
+    """Per tick: lateness (woken after the deadline), compute time, and the time spun before the
+    deadline (percentiles over the last ``window`` ticks, kept in arrays allocated up front; the
+    maxima over the whole run); overruns counted; the loop thread's CPU use between ``start`` and
+    ``stop``."""
 
-    def __init__(self, period_s: float):
+    PARTS = ("lateness", "compute", "spin")
+
+    def __init__(self, period_s: float, window: int = 1 << 19):
         self.period_s = period_s
-        self.lateness_s: list[float] = []
-        self.compute_s: list[float] = []
+        self.ticks = 0
+        self._s = np.zeros((len(self.PARTS), window))
+        self._max_s = np.zeros(len(self.PARTS))
         self.overruns = 0
         self.skipped_ticks = 0
+        self.waker = ""
+        self.grant: RealtimeGrant | None = None
+        self._wall_s = self._cpu_s = 0.0
+
+    def start(self) -> None:
+        self._wall_s, self._cpu_s = time.monotonic(), time.thread_time()
+
+    def stop(self) -> None:
+        self._wall_s, self._cpu_s = time.monotonic() - self._wall_s, time.thread_time() - self._cpu_s
+
+    def record(self, lateness_s: float, compute_s: float, spin_s: float) -> None:
+        column = self._s[:, self.ticks % self._s.shape[1]]
+        column[:] = (lateness_s, compute_s, spin_s)
+        np.maximum(self._max_s, column, out=self._max_s)
+        self.ticks += 1
 
     def report(self) -> dict[str, Any]:
-        def pct(xs: list[float]) -> dict[str, float]:
-            if not xs:
+        n = min(self.ticks, self._s.shape[1])
+
+        def pct(i: int) -> dict[str, float]:
+            if not n:
                 return {}
-            a = np.asarray(xs) * 1e3
+            a = self._s[i, :n] * 1e3
             return {"p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
-                    "max_ms": round(float(a.max()), 3)}
+                    "max_ms": round(float(self._max_s[i]) * 1e3, 3)}
 
-        return {"period_ms": round(self.period_s * 1e3, 3), "ticks": len(self.compute_s),
-                "lateness": pct(self.lateness_s), "compute": pct(self.compute_s),
-                "overruns": self.overruns, "skipped_ticks": self.skipped_ticks}
+        out: dict[str, Any] = {"period_ms": round(self.period_s * 1e3, 3), "ticks": self.ticks}
+        out.update({part: pct(i) for i, part in enumerate(self.PARTS)})
+        out.update({
+            "overruns": self.overruns, "skipped_ticks": self.skipped_ticks,
+            "cpu_percent": round(100.0 * self._cpu_s / self._wall_s, 1) if self._wall_s > 0 else None,
+            "waker": self.waker})
+        if n < self.ticks:
+            out["percentiles_over_last_ticks"] = n
+        if self.grant is not None:
+            out["realtime"] = self.grant.report()
+        return out
 
 
-async def _sleep_until(deadline: float) -> None:
+async def _sleep_until(deadline: float, waker: Waker) -> float:
+    """Sleep to ``waker.margin_s`` before the deadline, spin the rest; how long it spun."""
     # always yield once, so signal handlers and other tasks run even when every tick is tight
-    await asyncio.sleep(max(0.0, deadline - time.monotonic() - SPIN_S))
+    await waker.wait_until(deadline - waker.margin_s)
+    spin_from = time.monotonic()
     while time.monotonic() < deadline:
         pass
+    return max(0.0, deadline - spin_from)
+
+
+def _start_realtime(session: Session, rt: RealtimeRequest | None, timing: LoopTiming) -> tuple[RealtimeGrant, Waker]:
+    """The loop's kernel requests (each refusal one line on stderr and in the log) and its waker."""
+    grant = apply_realtime(rt or RealtimeRequest())
+    for line in grant.refused:
+        print(f"plcd: {line}", file=sys.stderr)
+        session._log({"t": 0.0, "event": "realtime_refused", "level": "warning", "message": line})
+    waker = Waker(grant.request.timerfd)
+    timing.grant, timing.waker = grant, waker.kind
+    return grant, waker
 
 
 async def run_realtime(session: Session, duration_s: float | None = None, signals: Signals | None = None,
-                       services: ServiceOptions | None = None) -> LoopTiming:
+                       rt: RealtimeRequest | None = None, services: ServiceOptions | None = None) -> LoopTiming:
     c = session.controller
     period = session.cfg.period_s
     timing = LoopTiming(period)
+    grant, waker = _start_realtime(session, rt, timing)
     loop = asyncio.get_running_loop()
     signals = signals or Signals()
 
@@ -122,15 +173,15 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
     beside = await start_services(session, timing, services)  # the API, systemd: beside the tick, never in it
     k = 0
     fault_since: float | None = None
+    timing.start()
     try:
         while True:
             deadline = t0 + k * period
-            await _sleep_until(deadline)
+            spun = await _sleep_until(deadline, waker)
             woke = time.monotonic()
-            timing.lateness_s.append(woke - deadline)
             session.tick(woke - t0)
             done = time.monotonic()
-            timing.compute_s.append(done - woke)
+            timing.record(woke - deadline, done - woke, spun)
             if c.state == "STOPPED":
                 break
             if c.state == "FAULT":
@@ -152,7 +203,12 @@ async def run_realtime(session: Session, duration_s: float | None = None, signal
                 missed = int((done - t0) / period) - k + 1  # deadlines already gone: skip, never bunch
                 timing.skipped_ticks += missed
                 k += missed
+            else:
+                collect_garbage_if_due(grant, t0 + k * period - waker.margin_s - time.monotonic())
     finally:
+        timing.stop()
+        waker.close()
+        grant.restore()
         await beside.close()
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
@@ -207,7 +263,7 @@ def _deg(q: list[float]) -> str:
 def _argument_problem(args: argparse.Namespace) -> str | None:
     """One line saying what is wrong with the numeric and path arguments, or None."""
     problem = (argument_problem("--duration-s", args.duration_s, lo=0, lo_open=True)
-               or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True))
+               or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True) or _realtime_flags_problem(args))
     problem = problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
     if problem is None and args.socket is not None and _lockstep(args):
         problem = "--socket: a lockstep run (--sim --run) has no API: add --realtime, or drop --socket"
@@ -239,6 +295,17 @@ def _socket_path(args: argparse.Namespace) -> Path | None:
     if _lockstep(args):
         return None
     return args.socket if args.socket is not None else default_socket(args.state_dir)
+
+
+def _realtime_flags_problem(args: argparse.Namespace) -> str | None:
+    if not (args.rt or args.cpu is not None):
+        return None
+    if _lockstep(args):
+        return f"{'--rt' if args.rt else '--cpu'} is for the real-time loop; a --sim --run task runs lockstep (add --realtime)"
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if args.cpu is not None and args.cpu not in allowed:
+        return f"--cpu {args.cpu}: not a CPU plcd may run on (allowed: {', '.join(map(str, allowed)) or 'none'})"
+    return None
 
 
 def _state_dir_problem(state_dir: Path) -> str | None:
@@ -296,10 +363,13 @@ def run(argv: list[str] | None, signals: Signals) -> int:
     limit_hit: list[dict[str, Any]] = []
     log.listeners.append(lambda e: limit_hit.append(e) if e.get("event") == "sim_time_limit" else None)
     wall0 = time.monotonic()
+    lockstep = bool(args.sim and task and not args.realtime)
     try:
+        # real time keeps python-can's virtual bus even with the simulator: the stack hardware uses
         session = Session(cfg, SessionOptions(sim=args.sim, interface=args.interface or "virtual",
                                               channel=args.channel, state_dir=args.state_dir, log=log,
-                                              scenario=scenario, clear_node_faults_at_start=args.clear_faults))
+                                              scenario=scenario, clear_node_faults_at_start=args.clear_faults,
+                                              bus="auto" if lockstep else "python-can"))
     except JournalError as e:
         log.close()  # (its lines first: the error is the last line on stderr)
         print(f"plcd: {e}", file=sys.stderr)
@@ -317,14 +387,15 @@ def run(argv: list[str] | None, signals: Signals) -> int:
     try:
         if task:
             session.submit(list(task.goals))
-        if _lockstep(args):
+        if lockstep:
             result = run_lockstep(session, args.max_sim_s, signals)
             result["time_limit_reached"] = bool(limit_hit)
             if limit_hit:
                 result["notes"].append(f"time limit reached: --max-sim-s {args.max_sim_s:g} s of simulated time")
         else:
             session.exit_when_idle = task is not None  # type: ignore[attr-defined]
-            timing = asyncio.run(run_realtime(session, args.duration_s, signals,
+            rt = RealtimeRequest(rt=args.rt, cpu=args.cpu, priority=cfg.realtime.priority)
+            timing = asyncio.run(run_realtime(session, args.duration_s, signals, rt,
                                               ServiceOptions(socket=_socket_path(args))))
             result = session.summary()
             result["loop"] = timing.report()
