@@ -11,6 +11,9 @@ bus:
 safety:
   heartbeat_timeout_s: 0.35
   telemetry_timeout_s: 0.05
+  # the rear tendon runs through 13 joints: its slack position is known to about ±0.2 mm, which
+  # at 15 N/mm is ±3 N — a smaller band would read that as rings tipping
+  tipping_deadband_n: 3.0
 # Named lock tensions for stiffness steps (stiffness: {tension_n: firm}). Each lies within every
 # group's [engage_tension_n, max_tension_n]:
 #   soft   15 N: above engage (10 N), so the rings stay meshed, but below lock_tension_min_n
@@ -25,6 +28,8 @@ chains:
     unit_defaults: {length_mm: 30, beta_deg: 30, teeth: 10}
     units: [{}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}, {}]
     tool_mm: [0, 0, 0]
+    # straight: each unit's 30° bend undone by the next (a zig-zag of ±7.7 mm about x = 7.7 mm)
+    initial_q_deg: [0, 180, 0, 180, 0, 180, 0, 180, 0, 180, 0, 180, 0, 180, 0, 180]
     shaft: {node_id: 16, max_speed_deg_s: 180, max_accel_deg_s2: 720, max_jerk_deg_s3: 7200,
             torque_limit_nmm: 300}
     tendon_groups:

@@ -127,18 +127,23 @@ def test_worn_rear_teeth_lift_under_the_reaction_the_drive_stops_and_the_goal_fa
 
 
 def test_the_dry_run_refuses_a_reaction_the_rear_tension_cannot_hold_saying_what_would():
+    """After the rear has been slack its joints are uncertain: the check takes the worst case for
+    every rear joint (its axis against the screw's: 2 × 159 − 20 N·mm), which 35 N cannot hold."""
     cfg = load_config(config_path("pipe_robot.yaml"))
-    with pytest.raises(TaskError, match=r"^t\.yaml: steps\[1\]\.screw: chain 'pipe': the screw's reaction at 159 "
-                                        r"N·mm would slip joint \d+ \(group 'rear'\): \d+ N·mm about its axis × safety "
-                                        r"1\.25 against the \d+ N·mm its teeth hold at 35 N; \d+\.\d N would hold it$"):
-        parse_task({"name": "t", "steps": [{"stiffness": {"groups": ["rear"], "tension_n": 35}}, screw_step()]},
+    slack = {"stiffness": {"groups": ["rear"], "tension_n": "slack"}}
+    with pytest.raises(TaskError, match=r"^t\.yaml: steps\[2\]\.screw: chain 'pipe': the screw's reaction at 159 "
+                                        r"N·mm would slip joint \d+ \(group 'rear'\): 298 N·mm about its axis \(an "
+                                        r"uncertain joint lies between: the worst case, its axis against the screw's\) "
+                                        r"× safety 1\.25 against the 336 N·mm its teeth hold at 35 N; 38\.9 N would "
+                                        r"hold it$"):
+        parse_task({"name": "t", "steps": [slack, {"stiffness": {"groups": ["rear"], "tension_n": 35}}, screw_step()]},
                    cfg, "t.yaml")
     with pytest.raises(TaskError, match=r"group 'rear' is soft \(15 N < its lock_tension_min_n 35 N\): stiffen it first"):
         parse_task({"name": "t", "steps": [{"stiffness": {"groups": ["rear"], "tension_n": "soft"}}, screw_step()]},
                    cfg, "t.yaml")
-    t = parse_task({"name": "t", "steps": [{"stiffness": {"groups": ["rear"], "tension_n": "firm"}}, screw_step()]},
+    t = parse_task({"name": "t", "steps": [slack, {"stiffness": {"groups": ["rear"], "tension_n": "firm"}}, screw_step()]},
                    cfg, "t.yaml")
-    assert t.plan[1].screw["drive_limit_nmm"] == 159.0
+    assert t.plan[2].screw["drive_limit_nmm"] == 159.0
 
 
 @pytest.mark.parametrize("change, message", [

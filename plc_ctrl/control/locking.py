@@ -96,7 +96,15 @@ class Locking:
                     f"{ctl.tendons[g.name].expected_position_mm(t):.2f} mm, {short:.2f} mm further than the "
                     f"actuator is: more than its rings' tooth height explains ({limit_mm:.2f} mm): a stuck "
                     f"actuator or a lying load cell?")
-        if short <= 0.5 * h:
+        # rings a little up their flanks (a pipe's wall holding their units): locked. A group of
+        # several joints short by less than one tooth height cannot have a ring perched tooth on tooth
+        accept_mm = h if g.is_multi_joint else 0.5 * h
+        if short <= accept_mm:
+            if short > 0.0:
+                tare = ctl.watch.tare(g)
+                if tare > 0.0:
+                    ctl.event("relock_on_flanks", chain=chain.name, group=g.name, short_mm=round(short, 3),
+                              tare_n=round(tare, 2))
             return "locked"
         ctl.doubt(chain.name, g.joints, f"relocked tooth on tooth: tendon {g.name!r} {short:.2f} mm short of its "
                   f"meshed position at {t:.1f} N", now_s)

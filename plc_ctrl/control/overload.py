@@ -55,6 +55,7 @@ class _Watch:
     tipping: bool = False
     skipped: bool = False  # teeth_may_have_skipped said for this episode
     rise_n: float = 0.0
+    tare_n: float = 0.0  # the rise its rings locked with (up their flanks a little): zero for the watch
     tension_n: float = 0.0
     position_mm: float = 0.0
     off_track: int = 0  # consecutive samples with the actuator off its commanded position
@@ -100,7 +101,7 @@ class TendonWatch:
             w.off_track = w.off_track + 1 if abs(position_mm - drv.position_mm) > k.tracking_tolerance_mm else 0
         else:
             w.off_track = 0
-        w.rise_n = tension_rise_n(g, tension_n, position_mm)
+        w.rise_n = tension_rise_n(g, tension_n, position_mm) - w.tare_n
         w.rising = w.rising + 1 if w.rise_n > self._band_n else 0
         w.falling = w.falling + 1 if w.rise_n < -self._band_n else 0
         w.settled = w.settled + 1 if w.rise_n <= self._band_n / 2 else 0
@@ -117,10 +118,21 @@ class TendonWatch:
         return self._k[g.name].tooth_height_mm
 
     def restart(self, g: TendonGroupConfig) -> None:
-        """The group was released or re-locked: a tipping episode ends with it."""
+        """The group was released or re-locked: a tipping episode ends with it (and its tare)."""
         w = self._w[g.name]
         w.rising = w.settled = w.skip = 0
         w.tipping = w.skipped = False
+        w.tare_n = 0.0
+
+    def tare(self, g: TendonGroupConfig) -> float:
+        """The group has just been verified locked with its rings a little up their flanks (less
+        than half a tooth height: a pipe's wall holding a unit, say): what it reads now is its
+        zero, so the watch sees what changes from here. Returns the tare (N)."""
+        w = self._w[g.name]
+        w.tare_n = max(0.0, w.tare_n + w.rise_n)
+        w.rise_n = 0.0
+        w.rising = w.skip = 0
+        return w.tare_n
 
     def overloaded(self, g: TendonGroupConfig) -> bool:
         return self._w[g.name].tipping

@@ -171,10 +171,10 @@ def chain_frames(q_rad, length_mm, beta_rad):
     ps = np.empty((M, n + 1, 3))
     Rs[:, 0] = np.eye(3)
     ps[:, 0] = 0.0
-    for j in range(n):  # loop over joints only
-        Rj, pj = unit_transform(q2[:, j], L[j], b[j])
-        ps[:, j + 1] = ps[:, j] + np.einsum("mab,mb->ma", Rs[:, j], pj)
-        Rs[:, j + 1] = Rs[:, j] @ Rj
+    Ru, pu = unit_transform(q2, L, b)  # every unit of every configuration at once: (M, n, 3, 3), (M, n, 3)
+    for j in range(n):  # loop over joints only: the product down the chain
+        ps[:, j + 1] = ps[:, j] + (Rs[:, j] @ pu[:, j, :, None])[..., 0]
+        Rs[:, j + 1] = Rs[:, j] @ Ru[:, j]
     if single:
         return Rs[0], ps[0]
     return Rs, ps

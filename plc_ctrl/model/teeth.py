@@ -9,7 +9,14 @@ tendon) once that beats the wedge with friction ``μ``:
 
     M_hold = 2 T · r_t · (tan φ + μ) / (1 − μ tan φ)
 
-(``μ tan φ ≥ 1`` would be a self-locking wedge: the config refuses it). Climbing by ``ℓ`` the ring
+(``μ tan φ ≥ 1`` would be a self-locking wedge: the config refuses it). Pressed off its tooth, the
+ring slides back down its flanks (the tendon cams it home) while the torque keeping it up is
+below
+
+    M_slide = 2 T · r_t · (tan φ − μ) / (1 + μ tan φ)
+
+(0 when ``tan φ ≤ μ``: it would stay wherever it was put); between the two, friction holds it where
+it is. Climbing by ``ℓ`` the ring
 lengthens the tendon path by ``ℓ`` (as a ring perched tooth on tooth does), so the tension rises
 by ``k ℓ`` and the hold with it; past ``ℓ = h`` the ring crosses the crest and drops onto the next
 tooth: the joint has slipped a tooth.
@@ -50,6 +57,15 @@ def hold_per_tension_mm(teeth, tooth_radius_mm, tooth_height_mm, friction):
     return 2.0 * r * (slope + mu) / (1.0 - mu * slope)
 
 
+def slide_per_tension_mm(teeth, tooth_radius_mm, tooth_height_mm, friction):
+    """``M_slide / T`` (N·mm per N): below this torque a ring off its tooth slides home."""
+    teeth = np.asarray(teeth, dtype=float)
+    r = np.asarray(tooth_radius_mm, dtype=float)
+    slope = np.asarray(tooth_height_mm, dtype=float) * teeth / (math.pi * r)
+    mu = np.asarray(friction, dtype=float)
+    return np.maximum(2.0 * r * (slope - mu) / (1.0 + mu * slope), 0.0)
+
+
 def tooth_hold_torque_nmm(tension_n, teeth, tooth_radius_mm, tooth_height_mm, friction):
     """The torque about its axis a meshed ring holds at tendon tension ``T`` (broadcasts)."""
     return np.asarray(tension_n, dtype=float) * hold_per_tension_mm(teeth, tooth_radius_mm, tooth_height_mm,
@@ -58,8 +74,17 @@ def tooth_hold_torque_nmm(tension_n, teeth, tooth_radius_mm, tooth_height_mm, fr
 
 def unit_hold_per_tension_mm(units) -> np.ndarray:
     """Per unit config: ``M_hold / T``."""
-    return hold_per_tension_mm([u.teeth for u in units], [u.tooth_radius_mm for u in units],
-                               [u.tooth_height_mm for u in units], [u.tooth_friction for u in units])
+    return hold_per_tension_mm(*_unit_teeth(units))
+
+
+def unit_slide_per_tension_mm(units) -> np.ndarray:
+    """Per unit config: ``M_slide / T``."""
+    return slide_per_tension_mm(*_unit_teeth(units))
+
+
+def _unit_teeth(units):
+    return ([u.teeth for u in units], [u.tooth_radius_mm for u in units], [u.tooth_height_mm for u in units],
+            [u.tooth_friction for u in units])
 
 
 def screw_reaction_nmm(axes, free_joint: int | None, shaft_torque_nmm, screw_torque_nmm):

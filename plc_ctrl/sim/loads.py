@@ -74,12 +74,18 @@ class LoadState:
 
 
 def joint_loads(geometry, q_rad: np.ndarray, engaged: np.ndarray, tension_n: np.ndarray,
-                loads: list[ExternalLoad], now_s: float) -> LoadState:
-    """The lever model for every joint under the active loads (vectorised over joints)."""
+                loads: list[ExternalLoad], now_s: float, wall=None) -> LoadState:
+    """The lever model for every joint under the active loads (vectorised over joints), plus the
+    pipe's ``wall`` (``pipe.WallPush``: its moments per joint, already summed, and its stiffness
+    against an opening)."""
     n = geometry.n
     moment_open = np.zeros(n)
     axial = np.zeros(n)
+    wall_k = 0.0
     active = False
+    if wall is not None and wall.touching():
+        moment_open, axial, wall_k = moment_open + wall.opening_nmm, axial + wall.axial_nmm, wall.opening_k_nmm_per_rad
+        active = True
     for ld in loads:  # a few loads; the joints are vectorised
         s = ld.scale(now_s)
         if s == 0.0:
@@ -93,7 +99,7 @@ def joint_loads(geometry, q_rad: np.ndarray, engaged: np.ndarray, tension_n: np.
     if not active:
         return LoadState(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n, bool))
     r = geometry.fulcrum_mm
-    k_rot = loosening_rotational_stiffness_nmm_per_rad(geometry, tension_n)
+    k_rot = loosening_rotational_stiffness_nmm_per_rad(geometry, tension_n) + wall_k
     excess = moment_open - 2.0 * r * tension_n
     opening = np.where(engaged & (excess > 0), excess / k_rot, 0.0)
     rise = np.where(tension_n > 0, geometry.tendon_stiffness_n_per_mm * r * opening, 0.0)

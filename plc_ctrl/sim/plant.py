@@ -26,9 +26,10 @@ import numpy as np
 from firmware_protocol import Mode
 from plc_ctrl.config import ChainConfig
 from plc_ctrl.model.kinematics import joint_axes
-from plc_ctrl.model.teeth import screw_reaction_nmm, unit_hold_per_tension_mm
+from plc_ctrl.model.teeth import screw_reaction_nmm, unit_hold_per_tension_mm, unit_slide_per_tension_mm
 
 from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
+from .pipe import FLANK_RATE_RAD_S, Pipe, WallPush, conform_step_rad, wall_push
 from .nodes import ShaftNode, TendonNode
 
 
@@ -68,6 +69,11 @@ class SimChain:
         self.snapped = np.zeros(len(cfg.groups), dtype=bool)  # fault injection: tendon broken
         self.jammed = np.zeros(cfg.n_joints, dtype=bool)  # fault injection: joint will not turn
         self.tooth_wear = np.ones(cfg.n_joints)  # fault injection: fraction of the flank model's hold left
+        self.pipe: Pipe | None = None  # a pipe around the chain (scenario), its base fed in
+        self.wall_force_n = np.zeros((cfg.n_joints, 3))  # the wall's push on each unit's exit, robot frame
+        self.wall_turned_rad = np.zeros(cfg.n_joints)  # how far the wall has turned each free joint
+        self._wall_key: tuple | None = None
+        self._wall: WallPush | None = None
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
         self.geometry = cfg.geometry()
         self.loads: list[ExternalLoad] = []
@@ -80,6 +86,7 @@ class SimChain:
         self._tooth_height_mm = np.array([u.tooth_height_mm for u in cfg.units])
         self._capture_rad = np.array([u.capture_window_rad for u in cfg.units])
         self._hold_per_n = unit_hold_per_tension_mm(cfg.units)  # N·mm a meshed ring holds per N of tension
+        self._slide_per_n = unit_slide_per_tension_mm(cfg.units)  # … below which one off its tooth slides home
         self._flank_active = False  # a ring sits up its flanks (off its tooth): re-solve every step
         self.flank_lift_mm = np.zeros(cfg.n_joints)
         self.perched = np.zeros(n, dtype=bool)
@@ -122,12 +129,13 @@ class SimChain:
         engaged_group = self.group_tensions_n() >= self._engage_n
         return engaged_group[self._group_of_joint] & ~self.load_state.lifted
 
-    def _apply_loads(self, now_s: float, dt_s: float) -> None:
-        """The lever model under the external loads: openings, tension rise, lift, slip."""
+    def _apply_loads(self, now_s: float, dt_s: float, wall=None) -> None:
+        """The lever model under the external loads (and the wall's, ``wall``): openings, tension
+        rise, lift, slip."""
         per_joint_t = self.group_tensions_n()[self._group_of_joint]
         meshed = per_joint_t >= self._engage_n[self._group_of_joint]
         was_lifted = self.load_state.lifted
-        ls = joint_loads(self.geometry, self.q_rad, meshed, per_joint_t, self.loads, now_s)
+        ls = joint_loads(self.geometry, self.q_rad, meshed, per_joint_t, self.loads, now_s, wall)
         ls.lifted = 2.0 * self.geometry.fulcrum_mm * ls.opening_rad >= self._tooth_height_mm
         started = ls.lifted & ~was_lifted
         self._lift_tooth[started] = np.round(self.q_rad[started] / self.tooth_rad).astype(int)
@@ -155,8 +163,9 @@ class SimChain:
             node.move(dt_s)
         was_lifted = self.load_state.lifted
         self._rise_n = np.zeros_like(self._rise_n)
-        if self.loads or was_lifted.any():
-            self._apply_loads(now_s, dt_s)
+        wall = self._pipe_step(now_s, dt_s) if self.pipe is not None else None
+        if self.loads or wall is not None or was_lifted.any():
+            self._apply_loads(now_s, dt_s, wall)
         engaged = self._engaged_now()
         newly = engaged & ~self.engaged
         if newly.any():  # a ring pressed down within the capture window of a tooth meshes;
@@ -227,13 +236,17 @@ class SimChain:
         return None, 0.0
 
     def _flank_climb(self, now_s: float, dt_s: float) -> None:
-        """The tooth-flank model on every meshed ring under the shaft's torque and the screw's.
+        """The tooth-flank model on every meshed ring under the shaft's torque, the screw's and
+        a pipe wall's (its moment about each axis, and its stiffness as the ring turns off it).
 
         Quasi-static: a ring off its tooth by ``δ`` has relaxed the shaft by ``δ`` (its distal part,
         with the shaft's end, turned) and lifted by ``h |δ| / (p/2)``, raising its tendon's tension
-        by ``k`` × lift. Balance ``M0 − k_s δ = c (T0 + k h |δ| / (p/2))`` gives ``δ``; when that
-        is past the crest the ring is carried over it at the slip rate and drops onto the next
-        tooth. Several rings are solved each as if alone (the shaft's relief is shared in truth)."""
+        by ``k`` × lift. Balance ``M0 − k_s δ = c (T0 + k h |δ| / (p/2))`` gives the ``δ`` it climbs
+        to, and the same with the sliding coefficient the ``δ`` it slides back to (between, friction
+        holds it where it is); when that is past the crest the ring is carried over it at the slip rate and drops onto the next
+        tooth. Several rings are solved each as if alone (the shaft's relief is shared in truth).
+        In a pipe a ring moves towards its balance at ``FLANK_RATE_RAD_S``, so the many rings
+        against one wall settle together instead of each relieving it all."""
         k_s = self.cfg.shaft.torsional_stiffness_nmm_per_rad
         tau = k_s * self.twist_rad
         f, tau_screw = self.screw_torque()
@@ -244,17 +257,29 @@ class SimChain:
         t0 = self.group_tensions_n()[self._group_of_joint]
         c = self._hold_per_n * self.tooth_wear
         hold0 = c * t0
-        if not self._flank_active and abs(tau) + abs(tau_screw) <= float(np.min(hold0[meshed])):
+        wall = self._wall_now(now_s) if self.pipe is not None else None
+        wall_nmm, wall_k = (wall.axial_nmm, wall.axial_k_nmm_per_rad) if wall is not None and wall.touching() else (0.0, 0.0)
+        most_wall = float(np.max(np.abs(wall_nmm))) if wall is not None else 0.0
+        if not self._flank_active and abs(tau) + abs(tau_screw) + most_wall <= float(np.min(hold0[meshed])):
             return  # the common case: nothing could climb
         g = self.geometry
-        drive = screw_reaction_nmm(joint_axes(self.q_rad, g.length_mm, g.beta_rad), f, tau, tau_screw)
+        drive = screw_reaction_nmm(joint_axes(self.q_rad, g.length_mm, g.beta_rad), f, tau, tau_screw) + wall_nmm
+        relief = k_s + wall_k  # turning up the flank unwinds the shaft and eases the wall
         half = 0.5 * self.tooth_rad
         centre = np.round(self.q_rad / self.tooth_rad) * self.tooth_rad
         offset = np.where(meshed, self.q_rad - centre, 0.0)
-        drive0 = drive + k_s * offset  # what the ring would carry back on its tooth
+        drive0 = drive + relief * offset  # what the ring would carry back on its tooth
         k_t = self._stiffness_n_per_mm[self._group_of_joint]
-        excess = np.abs(drive0) - hold0
-        eq = np.sign(drive0) * np.maximum(excess, 0.0) / (k_s + c * k_t * self._tooth_height_mm / half)
+        # where the drive balances the flanks climbing (the hold) and sliding home (friction the
+        # other way); between the two the ring stays where it is
+        up = np.maximum(np.abs(drive0) - hold0, 0.0) / (relief + c * k_t * self._tooth_height_mm / half)
+        c_down = self._slide_per_n * self.tooth_wear
+        down = np.maximum(np.abs(drive0) - c_down * t0, 0.0) / (relief + c_down * k_t * self._tooth_height_mm / half)
+        side = np.sign(drive0)
+        along = np.where(side * offset > 0, np.abs(offset), 0.0)  # how far up the flank the drive pushes towards
+        eq = side * np.clip(along, up, np.maximum(up, down))
+        if wall is not None:  # many rings against one stiff wall: each moves towards its balance at a rate
+            eq = offset + np.clip(eq - offset, -FLANK_RATE_RAD_S * dt_s, FLANK_RATE_RAD_S * dt_s)
         over = meshed & (np.abs(eq) >= half)
         new = np.where(meshed, eq, 0.0)
         if over.any():  # carried over the crest at the slip rate, from where it is
@@ -288,7 +313,7 @@ class SimChain:
         perched or lifted, and no load rise — a state a quiet step leaves as it is."""
         self._settled = None
         if (not free_joints and not self.loads and not self.perched.any() and not self.load_state.lifted.any()
-                and not self._rise_n.any() and not self._flank_active):
+                and not self._rise_n.any() and not self._flank_active and self.pipe is None):
             self._settled = self._tension_inputs()
 
     def _quiet_step(self, dt_s: float) -> PlantStep | None:
@@ -324,14 +349,53 @@ class SimChain:
         if self.engaged[joint - 1]:
             return False
         self.q_rad[joint - 1] += delta_rad
-        self.twist_rad -= delta_rad
+        self._wind_shaft(delta_rad)
+        self.hand_turns.append((now_s, joint, delta_rad))
+        return True
+
+    def _wind_shaft(self, joints_turned_rad: float) -> None:
+        """Joints turned from outside wind the shaft (fixed to the last unit) by their sum; past
+        the motor's torque limit the motor is back-driven."""
+        self.twist_rad -= joints_turned_rad
         k = self.cfg.shaft.torsional_stiffness_nmm_per_rad
         limit = self.shaft.torque_limit_nmm / k
         excess = self.twist_rad - max(-limit, min(limit, self.twist_rad))
         self.twist_rad -= excess
         self.shaft.angle_rad -= excess
-        self.hand_turns.append((now_s, joint, delta_rad))
-        return True
+
+    def _pipe_step(self, now_s: float, dt_s: float) -> WallPush | None:
+        """The pipe's wall (sim/pipe.py): it turns the free joints where it pushes them, and
+        pushes on the meshed ones. Returns its push for the lever model, or None while nothing
+        touches the wall."""
+        wall = self._wall_now(now_s)
+        if not wall.touching():
+            return None
+        free = ~self.engaged & ~self.perched & ~self.jammed
+        if free.any() and dt_s > 0:
+            pipe = self.pipe
+            assert pipe is not None
+            turn = conform_step_rad(pipe, self.geometry, self.q_rad, free, self._fed_mm(now_s), self.twist_rad,
+                                    self.cfg.shaft.torsional_stiffness_nmm_per_rad, self.cfg.shaft.friction_nmm, dt_s)
+            if turn.any():
+                self.q_rad = self.q_rad + turn
+                self.wall_turned_rad = self.wall_turned_rad + np.abs(turn)
+                self._wind_shaft(float(np.sum(turn)))
+                wall = self._wall_now(now_s)
+        return wall
+
+    def _fed_mm(self, now_s: float) -> np.ndarray:
+        assert self.pipe is not None
+        return self.pipe.feed_mm(now_s) * self.pipe.entry_direction()
+
+    def _wall_now(self, now_s: float) -> WallPush:
+        """The wall's push on the chain as it is now (kept until the joints or the feed move)."""
+        assert self.pipe is not None
+        key = (now_s, self.q_rad.tobytes())
+        if self._wall_key != key:
+            self._wall = wall_push(self.pipe, self.geometry, self.q_rad, self._fed_mm(now_s))
+            self._wall_key = key
+            self.wall_force_n = self._wall.force_n
+        return self._wall
 
     def _joint_turn_rad(self, joint: int, torque_nmm: float, k_nmm_per_rad: float) -> float:
         """How far the free joint turns under the shaft's torque: until the twist left in the

@@ -15,6 +15,10 @@ loads:    # external forces (plc_ctrl/sim/loads.py), world frame, N
 screws:   # a screw on a joint, resisting its rotation
   - {chain: pipe, joint: 16, run_torque_nmm: 5, seat_after_deg: 360, seat_stiffness_nmm_per_rad: 100,
      thread: right}   # right: a positive turn of the joint drives it in (tightens); left: a negative one
+pipe:     # a pipe around a chain (plc_ctrl/sim/pipe.py), robot frame; the base is pushed in along
+          # its first segment by feed: [[t_s, mm], …] (piecewise linear)
+  {chain: pipe, centerline_mm: [[7.7, 0, 470], [7.7, 0, 600], [40, 0, 700]], radius_mm: 9,
+   wall_stiffness_n_per_mm: 5, feed: [[0.5, 0], [4.5, 200]]}
 ```
 Every key is checked; errors name the file and key path. Names (groups, nodes, chains, joints,
 and the nodes and frame ids bus faults name) are checked against the robot by ``check_scenario``
@@ -37,6 +41,7 @@ from plc_ctrl.reader import ConfigError, Reader, describe, load_yaml, short_repr
 
 from .faults import PlantFault, parse_plant_fault
 from .loads import ExternalLoad, Screw
+from .pipe import Pipe
 
 if TYPE_CHECKING:
     from . import SimRobot
@@ -51,7 +56,8 @@ class Scenario:
     plant: tuple[PlantFault, ...]
     loads: tuple[ExternalLoad, ...]
     screws: tuple[Screw, ...]
-    duration_s: float = 0.0  # lockstep keeps the robot running (idle) at least this long
+    duration_s: float = 0.0
+    pipe: Pipe | None = None  # lockstep keeps the robot running (idle) at least this long
     # (key path, node id) of every node a bus fault names, by ``node`` or inside an ``id``
     bus_nodes: tuple[tuple[str, int], ...] = ()
 
@@ -102,6 +108,41 @@ def _read_screw(r: Reader) -> Screw:
     return s
 
 
+MAX_PIPE_MM = 1e5  # centreline coordinates and feed: 100 m
+
+
+def _read_pipe(r: Reader) -> Pipe:
+    chain = r.string("chain")
+    points = r.sequence("centerline_mm")
+    if len(points) < 2:
+        r.fail(f"needs at least two points [x, y, z], got {len(points)}", "centerline_mm")
+    line = []
+    for i, pt in enumerate(points):
+        key = f"centerline_mm[{i}]"
+        if not isinstance(pt, list) or len(pt) != 3:
+            r.fail(f"must be [x, y, z] mm, got {describe(pt)}", key)
+        xyz = tuple(r.check_number(v, f"{key}[{k}]", lo=-MAX_PIPE_MM, hi=MAX_PIPE_MM) for k, v in enumerate(pt))
+        if line and math.dist(xyz, line[-1]) < 1e-6:
+            r.fail("repeats the point before it (a segment needs a length)", key)
+        line.append(xyz)
+    radius = r.number("radius_mm", lo=0, lo_open=True, hi=1000)
+    wall = r.number("wall_stiffness_n_per_mm", 5.0, lo=0, lo_open=True, hi=1e4)
+    feed: list[tuple[float, float]] = []
+    for i, pt in enumerate(r.sequence("feed", [[0.0, 0.0]])):
+        key = f"feed[{i}]"
+        if not isinstance(pt, list) or len(pt) != 2:
+            r.fail(f"must be [t_s, mm], got {describe(pt)}", key)
+        t = r.check_number(pt[0], f"{key}[0]", lo=0, hi=MAX_TIME_S)
+        mm = r.check_number(pt[1], f"{key}[1]", lo=-MAX_PIPE_MM, hi=MAX_PIPE_MM)
+        if feed and t <= feed[-1][0]:
+            r.fail(f"times must increase, got {t:g} after {feed[-1][0]:g}", key)
+        feed.append((t, mm))
+    if not feed:
+        r.fail("must have at least one point", "feed")
+    r.finish()
+    return Pipe(chain, tuple(line), radius, wall, tuple(feed))
+
+
 def _bus_nodes(r: Reader) -> list[tuple[str, int]]:
     """The nodes a parsed bus fault names: its ``node``, or the node part of each ``id``."""
     if "node" in r.data:
@@ -125,8 +166,9 @@ def parse_scenario(data: Any, path: str = "<scenario>") -> Scenario:
     plant = tuple(parse_plant_fault(p) for p in r.children("plant", []))
     loads = tuple(_read_load(ld) for ld in r.children("loads", []))
     screws = tuple(_read_screw(sc) for sc in r.children("screws", []))
+    pipe = _read_pipe(r.child("pipe")) if r.has("pipe") else None
     r.finish()
-    return Scenario(path, description, seed, bus, plant, loads, screws, duration, bus_refs)
+    return Scenario(path, description, seed, bus, plant, loads, screws, duration, bus_nodes=bus_refs, pipe=pipe)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -182,3 +224,8 @@ def apply_to_sim(scenario: Scenario, sim: "SimRobot") -> None:
         if sc.joint in sim.chains[sc.chain].screws:
             raise ConfigError(f"{p}: screws[{i}].joint: joint {sc.joint} of chain {sc.chain!r} already has a screw")
         sim.chains[sc.chain].screws[sc.joint] = sc
+    if scenario.pipe is not None:
+        if scenario.pipe.chain not in sim.chains:
+            raise ConfigError(f"{p}: pipe.chain: no chain {short_repr(scenario.pipe.chain)} "
+                              f"(chains: {', '.join(sim.chains)})")
+        sim.chains[scenario.pipe.chain].pipe = scenario.pipe
