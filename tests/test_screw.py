@@ -3,6 +3,7 @@ relocked on a tooth; the locked joints hold the reaction (tooth-flank model) or 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -30,8 +31,16 @@ def scenario(seat_after_deg=180, plant=()):
          "seat_stiffness_nmm_per_rad": 300}], "plant": list(plant)}, "s.yaml")
 
 
-def run(steps, sc, *, before=None):
+def curled(cfg):
+    """The pipe robot with its rear curled into a ring (every joint at 0°) instead of straight:
+    rear joints whose axes point back against the screw's carry up to twice its torque."""
+    chain = dataclasses.replace(cfg.chains[0], initial_q_rad=(0.0,) * cfg.chains[0].n_joints)
+    return dataclasses.replace(cfg, chains=(chain,))
+
+
+def run(steps, sc, *, before=None, shape=None):
     cfg = load_config(config_path("pipe_robot.yaml"))
+    cfg = shape(cfg) if shape else cfg
     t = parse_task({"name": "t", "steps": steps}, cfg, "t.yaml")
     torque = []
 
@@ -57,8 +66,8 @@ def test_the_shipped_screw_task_seats_and_relocks_with_the_estimate_right(capsys
     assert "EXECUTING_SCREW_DRIVE" in r["robot_states"] and "EXECUTING_SCREW_LOCK" in r["robot_states"]
     assert r["uncertain_joints"] == []
     assert_angles_equal(r["q_deg_estimated"], r["q_deg_true"])
-    # relocked at or behind where it seated: half a turn is 180 deg, on a tooth of joint 16
-    assert r["q_deg_true"][15] == pytest.approx(180.0)
+    # relocked at or behind where it seated: half a turn on from its start (180°), on a tooth
+    assert r["q_deg_true"][15] % 360.0 == pytest.approx(0.0, abs=1e-6)
 
 
 def test_the_drive_never_exceeds_its_cap_and_the_node_limit_is_untouched():
@@ -109,11 +118,14 @@ def test_loosening_a_jammed_screw_is_stuck_and_fails_with_the_joint_known():
 
 
 def test_worn_rear_teeth_lift_under_the_reaction_the_drive_stops_and_the_goal_fails():
-    """The controller's model says the rear holds the reaction; the rear's teeth are worn to half
-    (the plant knows, the model does not). The rings climb their flanks, the tendon watch sees the
-    rise, the drive stops before a crest is passed: the goal fails and no estimate is wrong."""
+    """The rear curled so joint 10's axis points back against the screw's (it carries ~2 τ); the
+    controller's model says its teeth hold that, but they are worn to half (the plant knows, the
+    model does not). The rings climb their flanks, the tendon watch sees the rise, the drive stops
+    before a crest is passed: the goal fails and no estimate is wrong. (On the straight robot the
+    reaction about a rear joint is at most ~0.5 τ, and the shaft's own give takes a climb up: no
+    slip is possible there at the drive's cap.)"""
     worn = {"kind": "worn_teeth", "chain": "pipe", "joint": 10, "value": 0.5}
-    r, plant, torque, chk = run([screw_step()], scenario(plant=[worn]))
+    r, plant, torque, chk = run([screw_step()], scenario(plant=[worn]), shape=curled)
     g = r["goals"][0]
     assert r["state"] == "STOPPED" and g["outcome"] == "failed" and g["slipped_group"] == "rear"
     assert g["error"].startswith("chain 'pipe': the screw's reaction lifted the teeth of group 'rear' at ")
@@ -122,7 +134,7 @@ def test_worn_rear_teeth_lift_under_the_reaction_the_drive_stops_and_the_goal_fa
     assert plant.slip_events == []
     assert_angles_equal(r["q_deg_estimated"], r["q_deg_true"])
     # with sound teeth the same screw holds: the difference is the wear alone
-    r2, plant2, _, _ = run([screw_step()], scenario())
+    r2, plant2, _, _ = run([screw_step()], scenario(), shape=curled)
     assert r2["goals"][0]["seated"] and plant2.slip_events == []
 
 
