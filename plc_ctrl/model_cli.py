@@ -226,8 +226,27 @@ def _fk(args, geom):
     R, p = geom.robot_fk(q)  # the robot frame: the chain's base pose from the config
     payload = {"position_mm": _round(p), "rotation": _round(R), "chain": geom.name,
                "q_deg": _deg_out(q)}
+    if args.plot:
+        _fk_picture(args, geom, q, p)
+        payload["plot"] = args.plot
     _emit(args, payload, f"{geom.name}: tip at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm")
     return 0
+
+
+def _fk_picture(args, geom, q, tip):
+    """Every chain of the robot in one picture: this one at ``q``, the others at their initial angles."""
+    from . import pictures
+    from .config import load_config
+
+    pictures.check_picture_path(args.plot, pictures.FK_SUFFIXES)
+    chains = [(geom, q) if c.name == geom.name else (c.geometry(), np.array(c.initial_q_rad))
+              for c in load_config(args.config).chains]
+    title = (f"{geom.name}: q = [{' '.join(f'{a:g}' for a in _deg_out(q))}] deg, "
+             f"tip ({tip[0]:.1f}, {tip[1]:.1f}, {tip[2]:.1f}) mm")
+    try:
+        pictures.write_configuration_picture(chains, args.plot, title=title)
+    except pictures.MatplotlibMissing as e:
+        raise _MissingExtra(str(e)) from None
 
 
 def _workspace_sets(geom, held_q_rad):
@@ -438,6 +457,8 @@ def register(subparsers, load_chain):
     p = subparsers.add_parser("fk", help="forward kinematics: tip pose for joint angles")
     _common(p)
     p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q", help="joint angles (deg)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="the robot's backbone: units, rings, tool; every chain (the others at their initial angles)")
     p.set_defaults(func=_wrap(_fk, load_chain, "fk"))
 
     p = subparsers.add_parser("ik", help="inverse kinematics: nearest tooth configuration")
