@@ -1,5 +1,5 @@
-"""plc: model commands (fk, ik, stiffness, workspace), bus budget, task checks, state diagrams,
-the robot's DBC, replay of a recording, and the client of a running plcd (status, submit, …).
+"""plc: model commands (fk, ik, stiffness, workspace), bus budget, task checks and plans, state
+diagrams, the robot's DBC, replay of a recording, and the client of a running plcd (status, submit, …).
 
 Every subcommand takes ``--config``; ``--chain`` may be left out when the config has one chain.
 Bad input prints one line naming what and where on stderr and exits 2.
@@ -55,7 +55,7 @@ def _cmd_check_task(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from plc_ctrl import busload, diagram, experiments, model_cli
+    from plc_ctrl import busload, diagram, experiments, model_cli, plans
 
     p = argparse.ArgumentParser(prog="plc", description="PLC robot tools: models, bus budget, task checks")
     sub = p.add_subparsers(dest="command", required=True)
@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     busload.register(sub)
     experiments.register(sub)
     diagram.register(sub)
+    plans.register(sub)  # plc plan
     ct = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
     ct.add_argument("--config", required=True)
     ct.add_argument("task")
