@@ -70,7 +70,7 @@ class SimChain:
         self.tooth_wear = np.ones(cfg.n_joints)  # fault injection: fraction of the flank model's hold left
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
         self.geometry = cfg.geometry()
-        self.loads: list[ExternalLoad] = []
+        self.loads: list = []  # ExternalLoad, and objects (Sponge) pressing on it: anything with point_forces
         self.screws: dict[int, Screw] = {}  # by 1-based joint
         self.screw_turned_rad: dict[int, float] = {}
         n = cfg.n_joints

@@ -15,6 +15,11 @@ loads:    # external forces (plc_ctrl/sim/loads.py), world frame, N
 screws:   # a screw on a joint, resisting its rotation
   - {chain: pipe, joint: 16, run_torque_nmm: 5, seat_after_deg: 360, seat_stiffness_nmm_per_rad: 100,
      thread: right}   # right: a positive turn of the joint drives it in (tightens); left: a negative one
+objects:  # compliant objects the chains press into (plc_ctrl/sim/loads.py Sponge), robot frame
+  - {kind: sponge, center_mm: [0, 8, 57], radius_mm: 20, stiffness_n_per_mm: 1.0,
+     chains: [left, right], start_s: 1.0}   # chains: default all; present from start_s until end_s
+  - {kind: sponge, path: [[2.0, 0, 14, 57], [3.0, 0, 8, 57]], radius_mm: 20, stiffness_n_per_mm: 1.0}
+    # path instead of center_mm: [t_s, x, y, z] points, the centre moving linearly between them
 ```
 Every key is checked; errors name the file and key path. Names (groups, nodes, chains, joints,
 and the nodes and frame ids bus faults name) are checked against the robot by ``check_scenario``
@@ -36,7 +41,7 @@ from plc_ctrl.io.faultbus import parse_fault
 from plc_ctrl.reader import ConfigError, Reader, describe, load_yaml, short_repr
 
 from .faults import PlantFault, parse_plant_fault
-from .loads import ExternalLoad, Screw
+from .loads import ExternalLoad, Screw, Sponge
 
 if TYPE_CHECKING:
     from . import SimRobot
@@ -54,6 +59,7 @@ class Scenario:
     duration_s: float = 0.0  # lockstep keeps the robot running (idle) at least this long
     # (key path, node id) of every node a bus fault names, by ``node`` or inside an ``id``
     bus_nodes: tuple[tuple[str, int], ...] = ()
+    objects: tuple[Sponge, ...] = ()  # compliant objects the chains press into
 
 
 MAX_TIME_S = 1e6  # profile times
@@ -63,6 +69,9 @@ MAX_SCALE = 1e3  # of a load profile
 MAX_TORQUE_NMM = 1e6
 MAX_SEAT_DEG = 36_000.0  # a hundred turns
 MAX_SEAT_STIFFNESS_NMM_PER_RAD = 1e9
+MAX_OBJECT_MM = 1e4
+MAX_OBJECT_STIFFNESS_N_PER_MM = 1e4
+OBJECT_KINDS = ("sponge",)
 
 
 def _read_load(r: Reader) -> ExternalLoad:
@@ -102,6 +111,48 @@ def _read_screw(r: Reader) -> Screw:
     return s
 
 
+def _read_object(r: Reader) -> Sponge:
+    r.choice("kind", OBJECT_KINDS, what="object kind")
+    chains = r.sequence("chains", [])
+    for i, name in enumerate(chains):
+        if not isinstance(name, str) or not name:
+            r.fail(f"must be a chain name, got {describe(name)}", f"chains[{i}]")
+    start = r.number("start_s", 0.0, lo=0, hi=MAX_TIME_S)
+    end = r.number("end_s", math.inf, lo=0, hi=MAX_TIME_S) if r.has("end_s") else math.inf
+    r.used.add("end_s")
+    if end <= start:
+        r.fail(f"must be after start_s ({start:g} s), got {end:g}", "end_s")
+    o = Sponge(path=_read_object_path(r),
+               radius_mm=r.number("radius_mm", lo=0, lo_open=True, hi=MAX_OBJECT_MM),
+               stiffness_n_per_mm=r.number("stiffness_n_per_mm", lo=0, lo_open=True,
+                                           hi=MAX_OBJECT_STIFFNESS_N_PER_MM),
+               chains=tuple(dict.fromkeys(chains)), start_s=start, end_s=end)
+    r.finish()
+    return o
+
+
+def _read_object_path(r: Reader) -> tuple[tuple[float, float, float, float], ...]:
+    """``center_mm: [x, y, z]`` or ``path: [[t_s, x, y, z], …]`` (exactly one)."""
+    if r.has("center_mm") == r.has("path"):
+        r.fail("give center_mm (where it stays) or path (where it moves), one of them")
+    if r.has("center_mm"):
+        return ((0.0,) + r.vec3("center_mm", bound=MAX_OBJECT_MM),)
+    path: list[tuple[float, float, float, float]] = []
+    for i, pt in enumerate(r.sequence("path")):
+        key = f"path[{i}]"
+        if not isinstance(pt, list) or len(pt) != 4:
+            r.fail(f"must be [t_s, x, y, z], got {describe(pt)}", key)
+        t = r.check_number(pt[0], f"{key}[0]", lo=0, hi=MAX_TIME_S)
+        xyz = tuple(r.check_number(v, f"{key}[{k + 1}]", lo=-MAX_OBJECT_MM, hi=MAX_OBJECT_MM)
+                    for k, v in enumerate(pt[1:]))
+        if path and t <= path[-1][0]:
+            r.fail(f"times must increase, got {t:g} after {path[-1][0]:g}", key)
+        path.append((t, *xyz))  # type: ignore[arg-type]
+    if not path:
+        r.fail("must have at least one point", "path")
+    return tuple(path)
+
+
 def _bus_nodes(r: Reader) -> list[tuple[str, int]]:
     """The nodes a parsed bus fault names: its ``node``, or the node part of each ``id``."""
     if "node" in r.data:
@@ -125,8 +176,9 @@ def parse_scenario(data: Any, path: str = "<scenario>") -> Scenario:
     plant = tuple(parse_plant_fault(p) for p in r.children("plant", []))
     loads = tuple(_read_load(ld) for ld in r.children("loads", []))
     screws = tuple(_read_screw(sc) for sc in r.children("screws", []))
+    objects = tuple(_read_object(o) for o in r.children("objects", []))
     r.finish()
-    return Scenario(path, description, seed, bus, plant, loads, screws, duration, bus_refs)
+    return Scenario(path, description, seed, bus, plant, loads, screws, duration, bus_refs, objects=objects)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -182,3 +234,16 @@ def apply_to_sim(scenario: Scenario, sim: "SimRobot") -> None:
         if sc.joint in sim.chains[sc.chain].screws:
             raise ConfigError(f"{p}: screws[{i}].joint: joint {sc.joint} of chain {sc.chain!r} already has a screw")
         sim.chains[sc.chain].screws[sc.joint] = sc
+    _apply_objects(scenario, sim)
+
+
+def _apply_objects(scenario: Scenario, sim: "SimRobot") -> None:
+    """Each object presses on the chains it names (all when none): it joins their loads."""
+    for i, obj in enumerate(scenario.objects):
+        for k, name in enumerate(obj.chains):
+            if name not in sim.chains:
+                raise ConfigError(f"{scenario.path}: objects[{i}].chains[{k}]: no chain {short_repr(name)} "
+                                  f"(chains: {', '.join(sim.chains)})")
+        for name, chain in sim.chains.items():
+            if obj.holds(name):
+                chain.loads.append(obj)
