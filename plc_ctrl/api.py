@@ -268,7 +268,7 @@ _dumps = dumps_compact
 
 class ApiServer:
     """Serves the API for ``session`` at ``path``. ``timing`` (the loop's LoopTiming: period_s,
-    lateness_s, compute_s, overruns, skipped_ticks) feeds the status's loop figures."""
+    recent_s(part, n), ticks, overruns, skipped_ticks) feeds the status's loop figures."""
 
     def __init__(self, session: Any, path: Path, timing: Any = None, *, allowed_uid: int | None = None,
                  max_clients: int = MAX_CLIENTS, max_buffer_bytes: int = MAX_BUFFER_BYTES,
@@ -445,8 +445,8 @@ class ApiServer:
         if t is None:
             return None
 
-        def ms(xs: list[float]) -> dict[str, float]:
-            a = np.asarray(xs[-LOOP_WINDOW:]) * 1e3
+        def ms(part: str) -> dict[str, float]:
+            a = t.recent_s(part, LOOP_WINDOW) * 1e3
             return {} if not a.size else {"p50_ms": round(float(np.percentile(a, 50)), 3),
                                           "p99_ms": round(float(np.percentile(a, 99)), 3),
                                           "max_ms": round(float(a.max()), 3)}
@@ -454,10 +454,10 @@ class ApiServer:
         now = time.monotonic()
         hit = self._cache.get("loop")
         if hit is None or now - hit[0] > LOOP_REPORT_EVERY_S:
-            hit = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, len(t.compute_s)),
-                         "lateness": ms(t.lateness_s), "compute": ms(t.compute_s)})
+            hit = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, t.ticks),
+                         "lateness": ms("lateness"), "compute": ms("compute")})
             self._cache["loop"] = hit
-        return {**hit[1], "ticks": len(t.compute_s), "overruns": t.overruns, "skipped_ticks": t.skipped_ticks}
+        return {**hit[1], "ticks": t.ticks, "overruns": t.overruns, "skipped_ticks": t.skipped_ticks}
 
     def _op_stop(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()

@@ -95,6 +95,12 @@ class LoopTiming:
         np.maximum(self._max_s, column, out=self._max_s)
         self.ticks += 1
 
+    def recent_s(self, part: str, count: int) -> np.ndarray:
+        """The last ``count`` (or fewer) samples of one part, oldest first (the API's window)."""
+        n = min(self.ticks, self._s.shape[1], count)
+        columns = np.arange(self.ticks - n, self.ticks) % self._s.shape[1]
+        return self._s[self.PARTS.index(part), columns]
+
     def report(self) -> dict[str, Any]:
         n = min(self.ticks, self._s.shape[1])
 

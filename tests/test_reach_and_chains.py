@@ -78,7 +78,7 @@ def test_cost_stiffness_weighs_the_declared_load_direction():
 def test_reach_on_the_pipe_robot_holds_the_rear_group():
     cfg = load_config(config_path("pipe_robot.yaml"))
     geometry = cfg.chain("pipe").geometry()
-    _, tip = geometry.robot_fk(np.radians([0] * 13 + [36, 108, 252]))
+    _, tip = geometry.robot_fk(np.radians([0, 180] * 6 + [0] + [36, 108, 252]))  # the rear as it starts
     t = task(cfg, {"reach": {"target_mm": [float(x) for x in tip], "tolerance_mm": 0.01}})
     assert t.plan[0].reach["error_mm"] < 1e-6
     assert {m[0] for m in t.plan[0].moves} <= {14, 15, 16}  # only the front joints move

@@ -137,11 +137,10 @@ def test_a_tipping_group_blocks_the_next_move():
     assert r["uncertain_joints"] == [1, 2, 3] and r["q_deg_true"][3:] == r["q_deg_estimated"][3:]
 
 
-def test_a_plain_move_into_a_seated_screw_stops_on_the_rear_teeth_not_the_stall():
+def test_a_plain_move_into_a_seated_screw_stalls_the_shaft_and_the_locked_teeth_hold():
     """move_joint knows nothing of screws: it drives at the shaft's full torque. Past the seat the
-    reaction (up to twice the shaft's torque about a rear joint, cos 30 deg the other way) climbs the
-    rear group's flanks; the controller sees the tension rise it cannot explain and faults before any
-    ring crosses a crest or the shaft stalls."""
+    shaft stalls at its limit (STALL); on the straight pipe robot the reaction about each locked
+    joint is at most about half the shaft's torque, far below what its teeth hold: no ring slips."""
     cfg = load_config(config_path("pipe_robot.yaml"))
     session = Session(cfg, SessionOptions())
     plant = session.sim.chains["pipe"]
@@ -149,19 +148,19 @@ def test_a_plain_move_into_a_seated_screw_stops_on_the_rear_teeth_not_the_stall(
                              seat_stiffness_nmm_per_rad=300.0)
     torques = []
     session.hooks.append(lambda s, t, f: torques.append(s.sim.chains["pipe"].shaft.torque_nmm))
-    session.submit([MoveJoint("pipe", 16, math.radians(q)) for q in (144, 288, 72, 216, 0)])
+    session.submit([MoveJoint("pipe", 16, math.radians(q)) for q in (324, 108, 252, 36, 180)])
     r = run_lockstep(session, 60.0)
     session.close()
-    assert r["state"] == "FAULT"
-    assert "group 'rear': ring tipping while joint 16 is free" in r["fault"]
-    assert not plant.shaft.faults & Fault.STALL
-    assert max(torques) < cfg.chain(None).shaft.torque_limit_nmm
-    assert plant.slip_events == []  # stopped on the flanks, no tooth lost
-    assert plant.screw_turned_rad[16] > math.pi  # it did seat first
-    tooth = math.degrees(cfg.chain(None).units[0].tooth_rad)
+    assert r["state"] == "FAULT" and "STALL" in r["fault"]
+    assert plant.shaft.faults & Fault.STALL
+    assert max(torques) == pytest.approx(cfg.chain(None).shaft.torque_limit_nmm)
+    assert plant.slip_events == []
+    # it seated after half a turn, then turned on until the torque reached the limit, no further
+    limit_turn = math.pi + (300.0 - 20.0 - 10.0) / 300.0
+    assert plant.screw_turned_rad[16] == pytest.approx(limit_turn, abs=0.02)
     est, true = np.array(r["q_deg_estimated"]), np.array(r["q_deg_true"])
     known = [j for j in range(len(est)) if j + 1 not in r["uncertain_joints"]]
-    assert known and np.all(np.abs(est[known] - true[known]) < tooth / 2)  # same tooth, flanks loaded
+    assert known == list(range(15)) and np.allclose(est[known], true[known], atol=1.0)
 
 
 # -- scenario files ---------------------------------------------------------------------------
@@ -203,7 +202,7 @@ def test_scenario_pipe_wall_push_below_threshold_stays_firm(capsys):
                        "--run", str(CONFIG_DIR / "tasks" / "pipe_front.yaml"),
                        "--scenario", str(SCENARIOS / "pipe_wall_push.yaml"))
     assert rc == 0 and r["stats"]["overloads"] == 0
-    assert_angles_equal(r["q_deg_true"], [0.0] * 15 + [108.0])
+    assert_angles_equal(r["q_deg_true"], [0.0, 180.0] * 7 + [0.0, 108.0])
 
 
 def test_scenario_errors_name_file_and_key(tmp_path, capsys):

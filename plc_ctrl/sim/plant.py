@@ -76,7 +76,7 @@ class SimChain:
         self._wall: WallPush | None = None
         self.ambiguous_events: list[tuple[float, tuple[int, ...], int]] = []
         self.geometry = cfg.geometry()
-        self.loads: list[ExternalLoad] = []
+        self.loads: list = []  # ExternalLoad, and objects (Sponge) pressing on it: anything with point_forces
         self.screws: dict[int, Screw] = {}  # by 1-based joint
         self.screw_turned_rad: dict[int, float] = {}
         n = cfg.n_joints
