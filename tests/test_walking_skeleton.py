@@ -80,7 +80,7 @@ def test_one_joint_move_on_each_shipped_config(config, chain, joint, q_deg):
     est = session.controller.q_deg()
     true = session.sim.q_deg()
     for c in cfg.chains:
-        want = [0.0] * c.n_joints
+        want = [math.degrees(q) for q in c.initial_q_rad]
         if c.name == chain:
             want[joint - 1] = q_deg
         assert_angles_equal(est[c.name], want)
@@ -194,11 +194,12 @@ def test_daemon_bad_task_exits_2_with_message(tmp_path, capsys):
 def test_every_shipped_config_moves_the_last_joint_of_every_chain(config):
     """Golden batch over every shipped config: one tooth on each chain's last joint, all checked."""
     cfg = load_config(config_path(config))
-    goals = [MoveJoint(c.name, c.n_joints, c.tooth_rad) for c in cfg.chains]
+    goals = [MoveJoint(c.name, c.n_joints, c.initial_q_rad[-1] + c.tooth_rad) for c in cfg.chains]
     r, session, chk = lockstep(cfg, goals)
     assert r["state"] == "STOPPED" and r["goals_done"] == len(goals), r["fault"]
     for c in cfg.chains:
-        want = [0.0] * (c.n_joints - 1) + [360.0 / c.teeth]
+        want = [math.degrees(q) for q in c.initial_q_rad]
+        want[-1] += 360.0 / c.teeth
         assert_angles_equal(session.controller.q_deg()[c.name], want)
         assert_angles_equal(session.sim.q_deg()[c.name], want)
     assert chk.shaft_moves > 0

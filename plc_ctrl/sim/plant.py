@@ -277,7 +277,9 @@ class SimChain:
         down = np.maximum(np.abs(drive0) - c_down * t0, 0.0) / (relief + c_down * k_t * self._tooth_height_mm / half)
         side = np.sign(drive0)
         along = np.where(side * offset > 0, np.abs(offset), 0.0)  # how far up the flank the drive pushes towards
-        eq = side * np.clip(along, up, np.maximum(up, down))
+        # the band only against a wall: elsewhere the shaft alone loads the rings, and a ring the
+        # shaft has let go of is taken to slide home (elastic; the tests of faults mid-move rely on it)
+        eq = side * (np.clip(along, up, np.maximum(up, down)) if wall is not None else up)
         if wall is not None:  # many rings against one stiff wall: each moves towards its balance at a rate
             eq = offset + np.clip(eq - offset, -FLANK_RATE_RAD_S * dt_s, FLANK_RATE_RAD_S * dt_s)
         over = meshed & (np.abs(eq) >= half)
