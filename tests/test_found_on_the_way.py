@@ -129,3 +129,29 @@ def test_a_duplicated_status_frame_is_dropped_not_counted_as_255_lost():
     assert r["injected"]["duplicated"] > 50
     assert r["stats"]["stale_frames"] == r["injected"]["duplicated"]
     assert all(n["status_counter_gaps"] == 0 for n in r["nodes"].values())
+
+
+def test_plc_output_cut_short_by_its_reader_is_no_traceback(tmp_path, monkeypatch, capsys):
+    """`plc check-task … | head -1`: the reader leaves early and the next write raises
+    BrokenPipeError; plc ends quietly (exit 0) instead of a traceback."""
+    from plc_ctrl import cli
+
+    from .conftest import CONFIG_DIR
+
+    sink = open(tmp_path / "out", "w")
+
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+        def fileno(self):
+            return sink.fileno()
+
+    monkeypatch.setattr("sys.stdout", ClosedPipe())
+    rc = cli.main(["check-task", "--config", str(CONFIG_DIR / "five_unit_arm.yaml"),
+                   str(CONFIG_DIR / "tasks" / "arm_joint1_circle.yaml")])
+    assert rc == 0
+    sink.close()
