@@ -80,23 +80,29 @@ MAX_OBJECT_STIFFNESS_N_PER_MM = 1e4
 OBJECT_KINDS = ("sponge",)
 
 
+def _read_time_series(r: Reader, key: str, default: list, value: str, bound: float) -> list[tuple[float, float]]:
+    """``key: [[t_s, value], …]``: times from 0 and increasing, values within ±bound, one point at least."""
+    series: list[tuple[float, float]] = []
+    for i, pt in enumerate(r.sequence(key, default)):
+        where = f"{key}[{i}]"
+        if not isinstance(pt, list) or len(pt) != 2:
+            r.fail(f"must be [t_s, {value}], got {describe(pt)}", where)
+        t = r.check_number(pt[0], f"{where}[0]", lo=0, hi=MAX_TIME_S)
+        v = r.check_number(pt[1], f"{where}[1]", lo=-bound, hi=bound)
+        if series and t <= series[-1][0]:
+            r.fail(f"times must increase, got {t:g} after {series[-1][0]:g}", where)
+        series.append((t, v))
+    if not series:
+        r.fail("must have at least one point", key)
+    return series
+
+
 def _read_load(r: Reader) -> ExternalLoad:
     chain = r.string("chain")
     force = r.vec3("force_n", bound=MAX_FORCE_N)
     unit = r.integer("unit", 0, lo=0, hi=1000)
     offset = r.vec3("offset_mm", [0.0, 0.0, 0.0], bound=MAX_OFFSET_MM)
-    profile: list[tuple[float, float]] = []
-    for i, pt in enumerate(r.sequence("profile", [[0.0, 1.0]])):
-        key = f"profile[{i}]"
-        if not isinstance(pt, list) or len(pt) != 2:
-            r.fail(f"must be [t_s, scale], got {describe(pt)}", key)
-        t = r.check_number(pt[0], f"{key}[0]", lo=0, hi=MAX_TIME_S)
-        scale = r.check_number(pt[1], f"{key}[1]", lo=-MAX_SCALE, hi=MAX_SCALE)
-        if profile and t <= profile[-1][0]:
-            r.fail(f"times must increase, got {t:g} after {profile[-1][0]:g}", key)
-        profile.append((t, scale))
-    if not profile:
-        r.fail("must have at least one point", "profile")
+    profile = _read_time_series(r, "profile", [[0.0, 1.0]], "scale", MAX_SCALE)
     if len(profile) == 1:  # a single point: constant from then on
         profile.append((math.inf, profile[0][1]))
     r.finish()
@@ -136,18 +142,7 @@ def _read_pipe(r: Reader) -> Pipe:
         line.append(xyz)
     radius = r.number("radius_mm", lo=0, lo_open=True, hi=1000)
     wall = r.number("wall_stiffness_n_per_mm", 5.0, lo=0, lo_open=True, hi=1e4)
-    feed: list[tuple[float, float]] = []
-    for i, pt in enumerate(r.sequence("feed", [[0.0, 0.0]])):
-        key = f"feed[{i}]"
-        if not isinstance(pt, list) or len(pt) != 2:
-            r.fail(f"must be [t_s, mm], got {describe(pt)}", key)
-        t = r.check_number(pt[0], f"{key}[0]", lo=0, hi=MAX_TIME_S)
-        mm = r.check_number(pt[1], f"{key}[1]", lo=-MAX_PIPE_MM, hi=MAX_PIPE_MM)
-        if feed and t <= feed[-1][0]:
-            r.fail(f"times must increase, got {t:g} after {feed[-1][0]:g}", key)
-        feed.append((t, mm))
-    if not feed:
-        r.fail("must have at least one point", "feed")
+    feed = _read_time_series(r, "feed", [[0.0, 0.0]], "mm", MAX_PIPE_MM)
     r.finish()
     return Pipe(chain, tuple(line), radius, wall, tuple(feed))
 
