@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import pytest
 
 from .conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "tools"))
-bench_controller = pytest.importorskip("bench_controller")
-bench_scale = pytest.importorskip("bench_scale")
-bench_realtime = pytest.importorskip("bench_realtime")
+sys.path.insert(0, str(ROOT / "tools"))  # the benchmarks import each other as plain modules
+bench_controller = importlib.import_module("bench_controller")
+bench_scale = importlib.import_module("bench_scale")
+bench_realtime = importlib.import_module("bench_realtime")
 
 STEP = {"median_us", "p99_us", "max_us"}
 

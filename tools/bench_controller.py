@@ -85,6 +85,7 @@ def bench(config: Path, runs: int) -> dict:
             "lockstep_speedup_python_can": round(best["python_can"], 1)}
 
 
+# the tasks timed (the paper's runs and grasps need their scenarios, and would only make the bench longer)
 TASK_CONFIGS = {"arm_reconfigure": "five_unit_arm.yaml", "gripper_fingertip": "gripper.yaml",
                 "pipe_front": "pipe_robot.yaml", "pipe_screw": "pipe_robot.yaml"}
 
@@ -166,7 +167,7 @@ def main() -> None:
     args = p.parse_args()
     print(json.dumps({"bench": "controller", "runs": args.runs, "load_average_1min": round(os.getloadavg()[0], 2),
                       "results": [bench(c, args.runs) for c in sorted((ROOT / "config").glob("*.yaml"))],
-                      "tasks": [bench_task(t, args.runs) for t in sorted((ROOT / "config" / "tasks").glob("*.yaml"))],
+                      "tasks": [bench_task(ROOT / "config" / "tasks" / f"{t}.yaml", args.runs) for t in sorted(TASK_CONFIGS)],
                       "triggers": bench_triggers()}, indent=2))
 
 
