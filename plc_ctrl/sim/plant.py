@@ -284,8 +284,11 @@ class SimChain:
             eq = offset + np.clip(eq - offset, -FLANK_RATE_RAD_S * dt_s, FLANK_RATE_RAD_S * dt_s)
         over = meshed & (np.abs(eq) >= half)
         new = np.where(meshed, eq, 0.0)
-        if over.any():  # carried over the crest at the slip rate, from where it is
-            step = np.sign(drive0) * SLIP_RATE_RAD_S * dt_s
+        if over.any():  # carried over the crest at the slip rate, from where it is — but no further
+            # than the torque beating its hold now unwinds (a slip eases what drives it: it never
+            # winds the shaft the other way)
+            excess_now = np.maximum(np.abs(drive) - hold0, 0.0) / relief
+            step = np.sign(drive0) * np.minimum(SLIP_RATE_RAD_S * dt_s, excess_now)
             new = np.where(over, offset + step, new)
         moved = new - offset
         before = np.round(self.q_rad / self.tooth_rad).astype(int)
