@@ -29,8 +29,10 @@ from plc_ctrl.model.kinematics import joint_axes
 from plc_ctrl.model.teeth import screw_reaction_nmm, unit_hold_per_tension_mm, unit_slide_per_tension_mm
 
 from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
-from .pipe import FLANK_RATE_RAD_S, Pipe, WallPush, conform_step_rad, wall_push
 from .nodes import ShaftNode, TendonNode
+from .pipe import FLANK_RATE_RAD_S, Pipe, WallPush, conform_step_rad, wall_push
+
+STALL_SHORT_RAD = 1e-6  # a motor held at its torque limit this far short of its step is stalled
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,8 @@ class SimChain:
         self.shaft.velocity_rad_s = motor_delta / dt_s if dt_s > 0 else 0.0
         self.shaft.torque_nmm = k * self.twist_rad
         at_limit = abs(self.shaft.torque_nmm) >= self.shaft.active_torque_limit_nmm - 1e-9
-        self.shaft.update_stall(at_limit and motor_delta != want, dt_s)
+        # short of where it was asked to go (not a float's worth of give to a ring settling on its flank)
+        self.shaft.update_stall(at_limit and abs(motor_delta - want) > STALL_SHORT_RAD, dt_s)
         self._note_if_settled(free_joints)
         return PlantStep(self.cfg.name, motor_delta, joint_delta, free_joints, driven, ambiguous)
 
@@ -244,7 +247,7 @@ class SimChain:
         by ``k`` × lift. Balance ``M0 − k_s δ = c (T0 + k h |δ| / (p/2))`` gives the ``δ`` it climbs
         to, and the same with the sliding coefficient the ``δ`` it slides back to (between, friction
         holds it where it is); when that is past the crest the ring is carried over it at the slip rate and drops onto the next
-        tooth. Several rings are solved each as if alone (the shaft's relief is shared in truth).
+        tooth. Several rings climbing share the shaft's relief (each takes ``n k_s``).
         In a pipe a ring moves towards its balance at ``FLANK_RATE_RAD_S``, so the many rings
         against one wall settle together instead of each relieving it all."""
         k_s = self.cfg.shaft.torsional_stiffness_nmm_per_rad
@@ -264,7 +267,10 @@ class SimChain:
             return  # the common case: nothing could climb
         g = self.geometry
         drive = screw_reaction_nmm(joint_axes(self.q_rad, g.length_mm, g.beta_rad), f, tau, tau_screw) + wall_nmm
-        relief = k_s + wall_k  # turning up the flank unwinds the shaft and eases the wall
+        # turning up the flank unwinds the shaft (for every ring at once: the rings climbing share
+        # its relief, or thirteen of them each relieving it all would overshoot) and eases the wall
+        climbing = max(1, int(np.count_nonzero(meshed & (np.abs(drive) > hold0))))
+        relief = k_s * climbing + wall_k
         half = 0.5 * self.tooth_rad
         centre = np.round(self.q_rad / self.tooth_rad) * self.tooth_rad
         offset = np.where(meshed, self.q_rad - centre, 0.0)
