@@ -19,6 +19,7 @@ moves ends the goal there (it is not reached), never inside a move.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,15 +47,15 @@ class Lane:
     reach: ReachPlan | None = None
 
 
-class JointMovesExecutor(Executor):
+class JointMovesExecutor(Executor, abc.ABC):
     """Runs lanes of joint moves; subclasses say what each chain's moves are (``plan_chain``)."""
 
     def sub_goals(self) -> list[Any]:
         return list(self.goal.goals) if isinstance(self.goal, OnChains) else [self.goal]
 
+    @abc.abstractmethod
     def plan_chain(self, goal: Any, chain: ChainConfig) -> tuple[list[JointMove], dict]:
         """(moves, facts for goal_started) for one chain's sub-goal; PlanError when refused."""
-        raise NotImplementedError
 
     def start(self, now_s: float) -> None:
         ctl = self.ctl
