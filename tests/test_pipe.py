@@ -39,7 +39,7 @@ def test_the_wall_turns_free_joints_out_of_it_and_leaves_locked_ones():
     free = np.array([True] * 13 + [False] * 3)
     qs = q.copy()
     for _ in range(400):
-        qs = qs + conform_step_rad(pipe, g, qs, free, fed, 0.0, 2000.0, 20.0, 0.002)
+        qs = qs + conform_step_rad(pipe, g, qs, free, fed, 2000.0, 20.0, 0.002)
     e1, _ = wall_penetration_mm(pipe, unit_exits_robot_mm(g, qs, fed))
     assert e1.max() < 0.1 * e0.max() and e1.max() < 0.1  # conformed: (nearly) inside
     assert np.array_equal(qs[13:], q[13:])  # the locked front was not turned
@@ -109,7 +109,6 @@ def test_the_rear_conformed_to_the_bend_and_relocked_on_teeth(insert_and_screw):
     ({"colour": "red"}, "pipe: unknown key 'colour'"),
 ])
 def test_bad_pipes_get_one_line_naming_the_key(change, message):
-    from plc_ctrl.sim import SimRobot
     from plc_ctrl.sim.scenario import check_scenario
 
     pipe = {"chain": "pipe", "centerline_mm": [[0, 0, 0], [0, 0, 100]], "radius_mm": 10}
@@ -119,4 +118,3 @@ def test_bad_pipes_get_one_line_naming_the_key(change, message):
         check_scenario(sc, load_config(config_path("pipe_robot.yaml")))
     assert str(e.value).startswith(f"s.yaml: {message}"), str(e.value)
     assert "\n" not in str(e.value)
-    del SimRobot

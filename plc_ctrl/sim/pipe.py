@@ -84,7 +84,7 @@ def unit_exits_robot_mm(geometry, q_rad, fed_mm: np.ndarray) -> np.ndarray:
 
 
 def conform_step_rad(pipe: Pipe, geometry, q_rad: np.ndarray, free: np.ndarray, fed_mm: np.ndarray,
-                     twist_rad: float, shaft_k_nmm_per_rad: float, friction_nmm: float, dt_s: float) -> np.ndarray:
+                     shaft_k_nmm_per_rad: float, friction_nmm: float, dt_s: float) -> np.ndarray:
     """How far the wall turns each free joint this step (0 for the others).
 
     A damped Gauss-Newton step on ``½ k_w Σ r² + ½ k_s (ΣΔ)²`` over the free joints (the shaft
@@ -99,7 +99,7 @@ def conform_step_rad(pipe: Pipe, geometry, q_rad: np.ndarray, free: np.ndarray, 
     m = len(idx)
     dq = np.zeros((m + 1, len(q_rad)))
     dq[np.arange(m), idx] = _H_RAD
-    d = _distance_beyond_mm(pipe, unit_exits_robot_mm(geometry, q_rad + dq, fed_mm), CONFORM_MARGIN_MM)
+    d, _ = wall_penetration_mm(pipe, unit_exits_robot_mm(geometry, q_rad + dq, fed_mm), CONFORM_MARGIN_MM)
     r = d[-1]
     J = (d[:m] - r).T / _H_RAD  # (n units, m joints): mm per rad
     k_w = pipe.wall_stiffness_n_per_mm
@@ -118,12 +118,6 @@ def conform_step_rad(pipe: Pipe, geometry, q_rad: np.ndarray, free: np.ndarray, 
         step *= limit / fastest
     out[idx[moving]] = step
     return out
-
-
-def _distance_beyond_mm(pipe: Pipe, points_mm: np.ndarray, margin_mm: float) -> np.ndarray:
-    """How far each point is beyond ``radius − margin`` (≥ 0; 0 beyond the pipe's ends)."""
-    e, _ = wall_penetration_mm(pipe, points_mm, margin_mm)
-    return e
 
 
 @dataclass

@@ -385,7 +385,7 @@ class SimChain:
         if free.any() and dt_s > 0:
             pipe = self.pipe
             assert pipe is not None
-            turn = conform_step_rad(pipe, self.geometry, self.q_rad, free, self._fed_mm(now_s), self.twist_rad,
+            turn = conform_step_rad(pipe, self.geometry, self.q_rad, free, self._fed_mm(now_s),
                                     self.cfg.shaft.torsional_stiffness_nmm_per_rad, self.cfg.shaft.friction_nmm, dt_s)
             if turn.any():
                 self.q_rad = self.q_rad + turn
