@@ -357,3 +357,24 @@ def decode(frame: Frame) -> Decoded:
 
 if _generated is None:
     encode, decode = _encode_cantools, _decode_cantools  # noqa: F811  (see _generated_codec_if_fresh)
+
+
+class DecodeMemo:
+    """``decode`` with the frames decoded so far remembered, by their id and payload. A held node's
+    setpoints (and a still node's status frames) repeat: the same payload for each of the 256
+    counter values. What it returns is shared between the repeats: read it, never change it.
+    A frame that does not decode is not remembered (ProtocolError, every time)."""
+
+    def __init__(self, kept: int = 4096):
+        self._seen: dict[tuple[int, bytes], Decoded] = {}
+        self._kept = kept
+
+    def __call__(self, frame: Frame) -> Decoded:
+        key = (frame.can_id, frame.data)
+        msg = self._seen.get(key)
+        if msg is None:
+            msg = decode(frame)
+            if len(self._seen) >= self._kept:
+                self._seen.clear()
+            self._seen[key] = msg
+        return msg

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from firmware_protocol import Frame, Mode, NodeKind, ProtocolError, decode, encode
+from firmware_protocol import DecodeMemo, Frame, Mode, NodeKind, ProtocolError, encode
 from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
 
 from . import safety
@@ -70,6 +70,7 @@ class Controller:
         self.holding = False  # after a fault every setpoint is HOLD at the measured state
         self._counter = 0
         self._setpoint_frames_cache = SetpointFrames()
+        self._decode = DecodeMemo()  # a still node sends the same 256 status frames over and over
 
         self.goals: list[Goal] = []
         self._exec: Executor | None = None
@@ -193,7 +194,7 @@ class Controller:
     # -- ingest ------------------------------------------------------------------------------
     def _ingest(self, f: Frame, now_s: float) -> None:
         try:
-            msg = decode(f)
+            msg = self._decode(f)
         except ProtocolError as e:
             self.stats["protocol_errors"] += 1
             self.event("protocol_error", level="warning", error=str(e), can_id=f.can_id, data=f.data.hex())

@@ -1,4 +1,5 @@
-"""The setpoint frames of a tick, encoded once per change of value, not once per tick.
+"""The setpoint frames of a tick, encoded once per change of value, not once per tick (and the
+simulated nodes' status frames the same way).
 
 Every tick the controller sends each node a setpoint whose rolling counter advances; most ticks
 nothing else in it changes (a held tendon, a shaft in HOLD between status samples). The counter is
@@ -18,7 +19,12 @@ from firmware_protocol import _new_frame as new_frame  # Frame(can_id, data), fi
 _SAMPLES = {"TendonSetpoint": ({"position_mm": 4.5, "mode": 1, "tension_n": 12.5},
                                {"position_mm": -3.25, "mode": 2, "tension_n": 0.75}),
             "ShaftSetpoint": ({"angle_rad": -1.25, "mode": 1, "torque_limit_nmm": 0},
-                              {"angle_rad": 3.5, "mode": 3, "torque_limit_nmm": 157})}
+                              {"angle_rad": 3.5, "mode": 3, "torque_limit_nmm": 157}),
+            # the simulated nodes' status frames repeat the same way while nothing moves
+            "TendonStatus": ({"position_mm": 4.5, "velocity_mm_s": -1.25, "tension_n": 12.5},
+                             {"position_mm": -3.25, "velocity_mm_s": 7.5, "tension_n": 0.75}),
+            "ShaftStatus": ({"angle_rad": -1.25, "velocity_rad_s": 0.5, "torque_nmm": -7},
+                            {"angle_rad": 3.5, "velocity_rad_s": -2.25, "torque_nmm": 157})}
 _BYTE = [bytes((c,)) for c in range(256)]
 
 
@@ -40,21 +46,26 @@ def counter_byte(name: str) -> int | None:
 
 
 class SetpointFrames:
-    """Per node, its last setpoint frame, the values it was made from, and its payload around the
-    counter byte."""
+    """Per node, its last setpoint frame, the values it was made from, its payload around the
+    counter byte, and the frames made from them so far, by counter (a frame is immutable: a node
+    held for longer than 256 ticks is sent the same 256 objects over and over)."""
 
     def __init__(self) -> None:
-        self._last: dict[int, tuple[tuple, int, bytes, bytes]] = {}
+        self._last: dict[int, tuple[tuple, int, bytes, bytes, dict[int, Frame]]] = {}
 
     def again(self, node_id: int, values: tuple, counter: int) -> Frame | None:
         """The node's last setpoint with this counter, if it was made from these values."""
         last = self._last.get(node_id)
         if last is None or last[0] != values:
             return None
-        return new_frame(last[1], last[2] + _BYTE[counter] + last[3])
+        made = last[4]
+        frame = made.get(counter)
+        if frame is None:
+            frame = made[counter] = new_frame(last[1], last[2] + _BYTE[counter] + last[3])
+        return frame
 
     def remember(self, node_id: int, values: tuple, frame: Frame) -> None:
         """``frame`` (a setpoint for ``node_id``) was made from ``values``."""
         byte = counter_byte(split_id(frame.can_id)[0])
         if byte is not None:
-            self._last[node_id] = (values, frame.can_id, frame.data[:byte], frame.data[byte + 1:])
+            self._last[node_id] = (values, frame.can_id, frame.data[:byte], frame.data[byte + 1:], {frame.data[byte]: frame})

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, Frame, ProtocolError, decode
+from firmware_protocol import ESTOP_ID, PROTOCOL_VERSION, DecodeMemo, Frame, ProtocolError
 from plc_ctrl.config import RobotConfig
 from plc_ctrl.control.safety import NODE_SPEED_MARGIN
 
@@ -32,6 +32,7 @@ class SimRobot:
         self._last_s: float | None = None
         self.faults: list[PlantFault] = []
         self._spiked: set[int] = set()
+        self._decode = DecodeMemo()  # a held node is sent the same 256 frames over and over
         common = dict(heartbeat_rate_hz=cfg.bus.heartbeat_rate_hz, status_rate_hz=cfg.bus.status_rate_hz,
                       watchdog_s=cfg.bus.node_watchdog_s, protocol_version=protocol_version)
         for c in cfg.chains:
@@ -49,6 +50,7 @@ class SimRobot:
             self.chains[c.name] = SimChain(c, tendons, shaft, q0)
 
     def receive(self, frames: list[Frame], now_s: float) -> None:
+        decode = self._decode
         for f in frames:
             try:
                 msg = decode(f)

@@ -30,6 +30,8 @@ from firmware_protocol import (
     encode,
 )
 
+from plc_ctrl.control.setpoint_frames import SetpointFrames
+
 _EPS_S = 1e-9
 MAX_SHAFT_SETPOINT_JUMP_RAD = 0.5
 # TENSION mode: actuator velocity per newton of tension error. On a tendon of stiffness k the loop
@@ -79,6 +81,7 @@ class SimNode(abc.ABC):
         self.sensor_offset: dict[str, float] = {}  # fault injection: added to reported signals
         self.setpoints_seen = 0
         self._last_setpoint_counter: int | None = None
+        self._status_frames = SetpointFrames()  # a still node's status differs only in its counter
 
     # -- host → node ---------------------------------------------------------------------
     def on_frame(self, msg: Decoded, now_s: float) -> None:
@@ -218,6 +221,17 @@ class SimNode(abc.ABC):
     def _status_frame(self) -> Frame:
         """This node's periodic status frame."""
 
+    STATUS: str  # the status message's name
+
+    def _status_from(self, values: tuple, signals: tuple[str, ...]) -> Frame:
+        """The status frame of these values (in the order of ``signals``) and the counter now;
+        from memory when the last one had the same values."""
+        f = self._status_frames.again(self.node_id, values, self._status_counter)
+        if f is None:
+            f = encode(self.STATUS, self.node_id, counter=self._status_counter, **dict(zip(signals, values)))
+            self._status_frames.remember(self.node_id, values, f)
+        return f
+
 
 class TendonNode(SimNode):
     """Linear actuator with a load cell; the plant sets ``tension_n`` (the true tension).
@@ -230,6 +244,7 @@ class TendonNode(SimNode):
     """
 
     kind = NodeKind.TENDON
+    STATUS = "TendonStatus"
     SETPOINT_MODES = (Mode.HOLD, Mode.POSITION, Mode.TENSION)
     HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.TENDON}
 
@@ -313,11 +328,10 @@ class TendonNode(SimNode):
             self.latch(Fault.OVER_TENSION)
 
     def _status_frame(self) -> Frame:
-        return encode("TendonStatus", self.node_id,
-                      position_mm=max(-8388.608, min(8388.607, round(self.reading("position_mm", self.position_mm), 3))),
-                      velocity_mm_s=max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
-                      tension_n=min(655.35, round(self.measured_tension_n(), 2)),
-                      counter=self._status_counter)
+        values = (max(-8388.608, min(8388.607, round(self.reading("position_mm", self.position_mm), 3))),
+                  max(-327.68, min(327.67, round(self.velocity_mm_s, 2))),
+                  min(655.35, round(self.measured_tension_n(), 2)))
+        return self._status_from(values, ("position_mm", "velocity_mm_s", "tension_n"))
 
 
 class ShaftNode(SimNode):
@@ -328,6 +342,7 @@ class ShaftNode(SimNode):
     target is not a stall: the screw has seated."""
 
     kind = NodeKind.SHAFT
+    STATUS = "ShaftStatus"
     SETPOINT_MODES = (Mode.HOLD, Mode.POSITION, Mode.TORQUE_LIMITED)
     HARD_LIMITS = {p: v for (k, p), v in NODE_HARD_LIMITS.items() if k == NodeKind.SHAFT}
 
@@ -401,8 +416,7 @@ class ShaftNode(SimNode):
         return max(-lim, min(lim, self.target_rad - self.angle_rad))
 
     def _status_frame(self) -> Frame:
-        return encode("ShaftStatus", self.node_id,
-                      angle_rad=max(-21474.83648, min(21474.83647, round(self.reading("angle_rad", self.angle_rad), 5))),
-                      velocity_rad_s=max(-20.48, min(20.47, round(self.velocity_rad_s, 2))),
-                      torque_nmm=max(-2048, min(2047, round(self.reading("torque_nmm", self.torque_nmm)))),
-                      counter=self._status_counter)
+        values = (max(-21474.83648, min(21474.83647, round(self.reading("angle_rad", self.angle_rad), 5))),
+                  max(-20.48, min(20.47, round(self.velocity_rad_s, 2))),
+                  max(-2048, min(2047, round(self.reading("torque_nmm", self.torque_nmm)))))
+        return self._status_from(values, ("angle_rad", "velocity_rad_s", "torque_nmm"))

@@ -99,6 +99,11 @@ class SimChain:
         self._stiffness_n_per_mm = np.array([g.stiffness_n_per_mm for g in groups], dtype=float)
         self._engage_n = np.array([g.engage_tension_n for g in groups], dtype=float)
         self._rise_n = np.zeros(len(groups))  # load-induced tension rise per group, this step
+        self._group_nodes = [tendons[g.name] for g in groups]
+        self._tensions_key: tuple | None = None  # what group_tensions_n was last computed from
+        self._tensions_n = np.zeros(len(groups))
+        self._no_rise_n = np.zeros(len(groups))
+        self._no_rise_n.flags.writeable = False
         self.update_tensions()
         self.engaged = self._engaged_now()
         self.q_rad[self.engaged] = np.round(self.q_rad[self.engaged] / self.tooth_rad) * self.tooth_rad
@@ -110,15 +115,22 @@ class SimChain:
         A perched ring holds its two rings apart by the tooth height, and we assume the tendon
         path through that joint lengthens 1:1 with that gap, so each perched joint of a group
         shortens its slack position by that joint's tooth height."""
+        if not self.perched.any():
+            return self._slack_mm
         shortening = np.bincount(self._group_of_joint, weights=self._tooth_height_mm * self.perched,
                                  minlength=len(self._slack_mm))
         return self._slack_mm - shortening
 
     def group_tensions_n(self) -> np.ndarray:
-        """Per group: the tension the actuator sets (loads not included)."""
-        x = np.array([self.tendons[g.name].position_mm for g in self.cfg.groups])
-        t = np.maximum(0.0, self._stiffness_n_per_mm * (x - self.effective_slack_mm()))
-        return np.where(self.snapped, 0.0, t)
+        """Per group: the tension the actuator sets (loads not included). Read-only: a step asks
+        for it several times, and it is computed again only when what it depends on changed."""
+        key = (tuple(node.position_mm for node in self._group_nodes), self.perched.tobytes(), self.snapped.tobytes())
+        if key != self._tensions_key:
+            x = np.array(key[0])
+            t = np.where(self.snapped, 0.0, np.maximum(0.0, self._stiffness_n_per_mm * (x - self.effective_slack_mm())))
+            t.flags.writeable = False
+            self._tensions_key, self._tensions_n = key, t
+        return self._tensions_n
 
     def update_tensions(self) -> None:
         """Set every node's tension from its actuator and this step's load-induced rise."""
@@ -164,7 +176,7 @@ class SimChain:
         for node in self.tendons.values():
             node.move(dt_s)
         was_lifted = self.load_state.lifted
-        self._rise_n = np.zeros_like(self._rise_n)
+        self._rise_n = self._no_rise_n
         wall = self._pipe_step(now_s, dt_s) if self.pipe is not None else None
         if self.loads or wall is not None or was_lifted.any():
             self._apply_loads(now_s, dt_s, wall)
@@ -180,7 +192,7 @@ class SimChain:
             self.perched = perched
             engaged = engaged & ~perched
             newly = newly & ~perched
-        else:
+        elif self.perched.any():
             self.perched = np.zeros_like(engaged)
         if newly.any():  # the ring cams onto the nearest tooth, turning the shaft's end with it
             snapped = np.round(self.q_rad[newly] / self.tooth_rad) * self.tooth_rad
@@ -263,7 +275,7 @@ class SimChain:
         wall = self._wall_now(now_s) if self.pipe is not None else None
         wall_nmm, wall_k = (wall.axial_nmm, wall.axial_k_nmm_per_rad) if wall is not None and wall.touching() else (0.0, 0.0)
         most_wall = float(np.max(np.abs(wall_nmm))) if wall is not None else 0.0
-        if not self._flank_active and abs(tau) + abs(tau_screw) + most_wall <= float(np.min(hold0[meshed])):
+        if not self._flank_active and abs(tau) + abs(tau_screw) + most_wall <= float(hold0[meshed].min()):
             return  # the common case: nothing could climb
         g = self.geometry
         drive = screw_reaction_nmm(joint_axes(self.q_rad, g.length_mm, g.beta_rad), f, tau, tau_screw) + wall_nmm
