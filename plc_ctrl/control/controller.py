@@ -71,6 +71,9 @@ class Controller:
         self._counter = 0
         self._setpoint_frames_cache = SetpointFrames()
         self._decode = DecodeMemo()  # a still node sends the same 256 status frames over and over
+        # per chain, in frame order: its tendon groups (config, node, driver) and its shaft's monitor
+        self._setpoint_lanes = [(c, [(g, g.node_id, self.tendons[g.name]) for g in c.groups], self.nodes[c.shaft.node_id])
+                                for c in cfg.chains]
 
         self.goals: list[Goal] = []
         self._exec: Executor | None = None
@@ -214,21 +217,22 @@ class Controller:
             if problem:
                 self.fault(problem)
         elif msg.name in ("TendonStatus", "ShaftStatus"):
-            expected = "TendonStatus" if mon.kind == NodeKind.TENDON else "ShaftStatus"
+            owner = self._group_of_node.get(mon.node_id)
+            expected = "TendonStatus" if owner is not None else "ShaftStatus"
             if msg.name != expected:
                 self.stats["protocol_errors"] += 1
                 self.event("protocol_error", level="warning",
                            error=f"node {mon.node_id} ({mon.name}) sent {msg.name}, expected {expected}")
                 return
-            if msg.name == "ShaftStatus" and not self._plausible_shaft(mon, msg.signals, now_s):
+            signals = msg.signals
+            if owner is None and not self._plausible_shaft(mon, signals, now_s):
                 self.stats["implausible_samples"] += 1
                 return
-            if not mon.on_status(now_s, msg.signals):
+            if not mon.on_status(now_s, signals):
                 self.stats["stale_frames"] += 1
                 return
-            owner = self._group_of_node.get(mon.node_id)
             if owner is not None:
-                self.watch.on_sample(owner[1], float(msg.signals["tension_n"]), float(msg.signals["position_mm"]))
+                self.watch.on_sample(owner[1], float(signals["tension_n"]), float(signals["position_mm"]))
         # frames from other hosts (setpoints, commands) are not ours to act on
 
     def _plausible_shaft(self, mon: NodeMonitor, s: dict[str, Any], now_s: float) -> bool:
@@ -682,32 +686,33 @@ class Controller:
             return []
         if top == "ENABLING" and all(d.position_mm is None for d in self.tendons.values()):
             return []
+        now_s = self._now_s
         for d in self.tendons.values():
-            d.sample(self._now_s)
-        shaft_mode = {c.name: self._shaft_mode(c) for c in self.cfg.chains}
-        for c in self.cfg.chains:  # invariant 1 first, so every frame of the tick agrees on the mode
+            if d.ramp is not None:
+                d.sample(now_s)
+        shaft_mode = [self._shaft_mode(c) for c in self.cfg.chains]
+        for c, mode in zip(self.cfg.chains, shaft_mode):  # invariant 1 first, so every frame of the tick agrees on the mode
             shaft = self.shaft_cmd_rad.get(c.name)
-            if (shaft is not None and shaft_mode[c.name] in (Mode.POSITION, Mode.TORQUE_LIMITED)
+            if (shaft is not None and mode in (Mode.POSITION, Mode.TORQUE_LIMITED)
                     and shaft != self.last_shaft_sent.get(c.name, shaft) and not safety.shaft_may_turn(c, self.joints)):
                 self.fault(f"chain {c.name!r}: shaft commanded to turn while not exactly one single-joint "
                            f"group is free and rotating (invariant 1)")
-                shaft_mode = {name: Mode.HOLD for name in shaft_mode}
+                shaft_mode = [Mode.HOLD] * len(shaft_mode)
         out = []
-        frames = self._setpoint_frames_cache
+        again = self._setpoint_frames_cache.again
         counter = self._counter
-        self._counter = (self._counter + 1) & 0xFF
-        for c in self.cfg.chains:
-            for g in c.groups:
-                drv = self.tendons[g.name]
+        self._counter = (counter + 1) & 0xFF
+        holding = self.holding
+        for (c, lanes, shaft_mon), mode in zip(self._setpoint_lanes, shaft_mode):
+            for g, node_id, drv in lanes:
                 cmd = drv.position_mm
                 if cmd is None:
                     continue
-                mode = Mode.HOLD if self.holding else drv.mode
-                setpoint = (cmd, mode, drv.tension_n if mode == Mode.TENSION else 0.0)
-                out.append(frames.again(g.node_id, setpoint, counter) or self._tendon_frame(g, setpoint, counter))
-            mode = shaft_mode[c.name]
+                tmode = Mode.HOLD if holding else drv.mode
+                setpoint = (cmd, tmode, drv.tension_n if tmode == Mode.TENSION else 0.0)
+                out.append(again(node_id, setpoint, counter) or self._tendon_frame(g, setpoint, counter))
             if mode == Mode.HOLD:  # the value only has to be near the motor (the node checks jumps)
-                measured = self.nodes[c.shaft.node_id].status.get("angle_rad")
+                measured = shaft_mon.status.get("angle_rad")
                 if measured is not None:
                     self.shaft_cmd_rad[c.name] = float(measured)
             shaft = self.shaft_cmd_rad.get(c.name)
@@ -716,11 +721,11 @@ class Controller:
             self.last_shaft_sent[c.name] = shaft
             torque = float(round(self.shaft_torque_limit_nmm[c.name])) if mode == Mode.TORQUE_LIMITED else 0.0
             setpoint = (shaft, mode, torque)
-            f = frames.again(c.shaft.node_id, setpoint, counter)
+            f = again(shaft_mon.node_id, setpoint, counter)
             if f is None:
-                f = encode("ShaftSetpoint", c.shaft.node_id, angle_rad=round(shaft, 5), mode=int(mode), counter=counter,
+                f = encode("ShaftSetpoint", shaft_mon.node_id, angle_rad=round(shaft, 5), mode=int(mode), counter=counter,
                            torque_limit_nmm=torque)
-                frames.remember(c.shaft.node_id, setpoint, f)
+                self._setpoint_frames_cache.remember(shaft_mon.node_id, setpoint, f)
             out.append(f)
         return out
 

@@ -317,6 +317,19 @@ class NodeSupervisor:
 
     # -- health, every tick once configured -----------------------------------------------------
     def health(self, now_s: float, top_state: str) -> str | None:
+        if top_state in ("PREPARING", "IDLE", "EXECUTING"):  # every node must be OPERATIONAL, no faults
+            sfty = self.cfg.safety
+            heartbeat_s, telemetry_s, operational = sfty.heartbeat_timeout_s, sfty.telemetry_timeout_s, NodeState.OPERATIONAL
+            for mon in self.nodes.values():  # the common case: nothing to say, in a few comparisons
+                if (now_s - mon.last_heartbeat_s > heartbeat_s or now_s - mon.last_status_s > telemetry_s
+                        or mon.state != operational or mon.faults):
+                    break
+            else:
+                return None
+        return self._problem(now_s, top_state)
+
+    def _problem(self, now_s: float, top_state: str) -> str | None:
+        """The first node's problem, in node order, if any (see health)."""
         sfty = self.cfg.safety
         for mon in self.nodes.values():
             if now_s - mon.last_heartbeat_s > sfty.heartbeat_timeout_s:
