@@ -49,6 +49,12 @@ __all__ = [
 
 CACHE_FORMAT_VERSION = 1
 DEFAULT_QUANTUM_MM = 1e-5
+TREE_LEAFSIZE = 64  # points per k-d tree leaf: faster queries than scipy's 16 (tools/bench_models.py)
+
+
+def workspace_tree(unique_positions_mm) -> cKDTree:
+    """The k-d tree over a workspace's unique tips."""
+    return cKDTree(unique_positions_mm, leafsize=TREE_LEAFSIZE, balanced_tree=False)
 
 
 def enumerate_tips(length_mm, beta_rad, angle_sets, tool_mm=None) -> np.ndarray:
@@ -282,7 +288,7 @@ def build_workspace(
         )
     pos = enumerate_tips(L, b, sets, tool)
     order, starts, inverse, unique = _group_positions(pos, quantum_mm)
-    tree = cKDTree(unique, balanced_tree=False)  # builds ~2x faster, queries as fast (tools/bench_models.py)
+    tree = workspace_tree(unique)
     return Workspace(
         length_mm=L, beta_rad=b, tool_mm=tool, angle_sets=sets, quantum_mm=float(quantum_mm),
         positions_mm=pos, unique_positions_mm=unique, order=order, starts=starts,
@@ -373,7 +379,7 @@ def load_workspace(path, expected_key: str | None = None) -> Workspace | None:
                 angle_sets=sets, quantum_mm=float(z["quantum_mm"]),
                 positions_mm=z["positions_mm"], unique_positions_mm=unique,
                 order=z["order"], starts=z["starts"], inverse=z["inverse"],
-                tree=cKDTree(unique, balanced_tree=False), key=key,
+                tree=workspace_tree(unique), key=key,
                 known_resolution_mm=float(z["resolution_mm"]) if "resolution_mm" in z.files else None,
             )
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
