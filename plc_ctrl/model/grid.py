@@ -132,35 +132,43 @@ class CellIndex:
         near = ndimage.distance_transform_edt(~occupied, return_distances=False, return_indices=True)
         near_flat = (near[0] * self.dims[1] + near[1]) * self.dims[2] + near[2]
         self.representative = self.starts[near_flat.reshape(-1)]
-        self._lo = [float(v) for v in self.lo]
-        self._dims = [int(v) for v in self.dims]
+        # the grid as plain Python numbers, unpacked at once by every query
+        self._frame = tuple(float(v) for v in self.lo) + (self.inv_h,) + tuple(int(v) for v in self.dims)
 
     def nearest(self, target, tie_mm: float):
         """(point index, distance, points within distance + tie_mm), or None when the target is
-        outside the grid (the caller asks the tree).  ``target``: a (3,) float array."""
+        outside the grid (the caller asks the tree).  ``target``: a (3,) float array.  The
+        distance is ``np.linalg.norm(points[i] - target)`` to the last bit."""
         x, y, z = target.tolist()
-        inv = self.inv_h
-        fx, fy, fz = (x - self._lo[0]) * inv, (y - self._lo[1]) * inv, (z - self._lo[2]) * inv
-        nx, ny, nz = self._dims
+        lx, ly, lz, inv, nx, ny, nz = self._frame
+        fx, fy, fz = (x - lx) * inv, (y - ly) * inv, (z - lz) * inv
         if not (0.0 <= fx < nx and 0.0 <= fy < ny and 0.0 <= fz < nz):
             return None
         flat = (int(fx) * ny + int(fy)) * nz + int(fz)
-        a, b = int(self.starts[flat]), int(self.starts[flat + 1])
+        a, b = self.starts[flat : flat + 2].tolist()
         if a == b:  # an empty cell: a point of the nearest occupied one
             a = int(self.representative[flat])
             b = a + 1
-        bound = min(_dist(p, x, y, z) for p in self.sorted_points[a:b].tolist())
+        # the closest point of the cell, in plain Python (a numpy call costs more than a few
+        # points), summed as numpy's row norm sums: sqrt((dx^2 + dy^2) + dz^2)
+        best = math.inf
+        for px, py, pz in self.sorted_points[a:b].tolist():
+            dx, dy, dz = px - x, py - y, pz - z
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+        bound = math.sqrt(best)
         ids = self.tree.query_ball_point(target, bound + tie_mm, 2.0, 0.0, 1, False)  # positional: cheaper
-        if len(ids) == 1:
+        if len(ids) == 1:  # the cell's closest point (within the ball) is the only one: the nearest
             return ids[0], bound, 1
         if len(ids) > PYTHON_DISTANCES:
-            diff = self.points[ids] - target
-            d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).tolist()
+            d = np.linalg.norm(self.points[ids] - target, axis=1).tolist()
         else:
             d = [_dist(p, x, y, z) for p in self.points[ids].tolist()]
         best = min(d)
         i = d.index(best)
-        return ids[i], best, sum(1 for v in d if v <= best + tie_mm)
+        limit = best + tie_mm
+        return ids[i], best, sum(1 for v in d if v <= limit)
 
 
 def row_norm(p, t) -> float:

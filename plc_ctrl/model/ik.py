@@ -181,19 +181,27 @@ def ik_kdtree(
     t = np.asarray(target_mm, float).reshape(3)
     hit = workspace.cell_index.nearest(t, tol_mm + workspace.quantum_mm)
     if hit is not None and hit[2] == 1:
-        lo, hi = workspace.starts[hit[0]], workspace.starts[hit[0] + 1]
-        if hi - lo == 1:
-            return _single_result(workspace, int(workspace.order[lo]), t)
+        cfg = int(workspace.lone_configuration[hit[0]])
+        if cfg >= 0:
+            return _single_result(workspace, cfg, hit[1])  # the index's distance is numpy's norm
     return _ik_kdtree_tree(workspace, t, reference_q_rad, cost, tol_mm=tol_mm, teeth=teeth,
                            stiffness_fn=stiffness_fn, direction=direction)
 
 
-def _single_result(workspace: Workspace, cfg: int, t) -> IKResult:
-    """The result for a target whose nearest point has one configuration and no rival."""
+def _single_result(workspace: Workspace, cfg: int, error_mm: float) -> IKResult:
+    """The result for a target whose nearest point has one configuration and no rival.
+
+    Built without the frozen dataclass's ``__init__``, which costs ~1.4 us where filling the
+    instance dict costs ~0.5 us: the same fields, each set once (the tests hold every field
+    of the result to the tree path's)."""
     q = workspace.q_rad_of(cfg)
-    p = workspace.positions_mm[cfg]
-    return IKResult(q_rad=q, position_mm=p, error_mm=row_norm(p.tolist(), t.tolist()), method="kdtree",
-                    solutions=1, candidates_q_rad=q[None])
+    r = _new_result(IKResult)
+    r.__dict__.update(q_rad=q, position_mm=workspace.positions_mm[cfg], error_mm=error_mm, method="kdtree",
+                      solutions=1, candidates_q_rad=q[None])
+    return r
+
+
+_new_result = object.__new__
 
 
 def _ik_kdtree_tree(workspace: Workspace, t, reference_q_rad, cost, *, tol_mm, teeth, stiffness_fn,
@@ -201,8 +209,9 @@ def _ik_kdtree_tree(workspace: Workspace, t, reference_q_rad, cost, *, tol_mm, t
     """Algorithm 2 through the k-d tree: every configuration within ``tol_mm`` of the best."""
     d, u = workspace.tree.query(t, k=4)
     within = d <= d[0] + tol_mm + workspace.quantum_mm
-    if within.sum() == 1 and workspace.starts[u[0] + 1] - workspace.starts[u[0]] == 1:
-        return _single_result(workspace, int(workspace.order[workspace.starts[u[0]]]), t)  # no rival
+    if within.sum() == 1 and workspace.lone_configuration[u[0]] >= 0:  # no rival
+        cfg = int(workspace.lone_configuration[u[0]])
+        return _single_result(workspace, cfg, row_norm(workspace.positions_mm[cfg].tolist(), t.tolist()))
     if within.all():  # more than 4 unique points tie: ask for all of them
         ids = np.asarray(workspace.tree.query_ball_point(t, d[0] + tol_mm + workspace.quantum_mm))
     else:

@@ -184,6 +184,12 @@ class Workspace:
         return tuple(np.asarray(s, float).tolist() for s in reversed(self.angle_sets))
 
     @cached_property
+    def lone_configuration(self) -> np.ndarray:
+        """Per unique tip: the one configuration reaching it, or -1 where several share it
+        (the IK fast paths need no tie-break for the former): (U,) int64."""
+        return np.where(np.diff(self.starts) == 1, self.order[self.starts[:-1]], -1)
+
+    @cached_property
     def cell_index(self) -> CellIndex:
         """The unique tips bucketed in cells, for single-target nearest queries (built on
         first use)."""
