@@ -237,10 +237,10 @@ def ik_kdtree_batch(
     """:func:`ik_kdtree` for K targets at once, row for row the same answers.
 
     One vectorised tree query (k=2) finds the targets whose nearest point is the only one
-    within ``tol_mm`` (+ quantum) and has one configuration: that configuration is their
-    answer.  The others take a second query (k=4, as the one-target path), and their
-    tie-breaks run as one lexsort over all of them.  ``reference_q_rad``: (n,) or one row per
-    target.
+    within ``tol_mm`` (+ quantum).  When one configuration reaches that point, it is the
+    answer; when several do, they are tie-broken with no second query.  Only targets with
+    more than one point that close take a second query (k=4, as the one-target path).  All
+    tie-breaks run as one lexsort.  ``reference_q_rad``: (n,) or one row per target.
     """
     if cost not in COSTS:
         raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
@@ -251,11 +251,17 @@ def ik_kdtree_batch(
     out = IKBatchResult(q_rad=np.empty((K, n)), position_mm=np.empty((K, 3)), error_mm=np.empty(K),
                         solutions=np.ones(K, dtype=np.int64), method="kdtree")
     tie = tol_mm + workspace.quantum_mm
-    per_point = np.diff(workspace.starts)
     d, u = workspace.tree.query(T, k=2)
-    fast = (d[:, 1] > d[:, 0] + tie) & (per_point[u[:, 0]] == 1)
-    _fill_single(out, workspace, T, np.flatnonzero(fast), workspace.order[workspace.starts[u[fast, 0]]])
-    rest = np.flatnonzero(~fast)
+    alone = d[:, 1] > d[:, 0] + tie
+    nearest = u[:, 0]
+    lone = workspace.lone_configuration[nearest]
+    fast = alone & (lone >= 0)
+    _fill_single(out, workspace, T, np.flatnonzero(fast), lone[fast])
+    shared = np.flatnonzero(alone & (lone < 0))  # one point, several configurations
+    if len(shared):
+        _select_tied(out, workspace, T, shared, nearest[shared], np.ones(len(shared), dtype=np.int64), refs,
+                     cost, tol_mm, N, stiffness_fn, direction)
+    rest = np.flatnonzero(~alone)
     if not len(rest):
         return out
     d, u = workspace.tree.query(T[rest], k=4)  # as the one-target path
