@@ -1,7 +1,9 @@
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from plc_ctrl.model.ik import (
     MitmSolver, brute_force_nearest, ik_kdtree, joint_angle_sets, moves_cost, reference_cost,
@@ -285,3 +287,73 @@ def test_batch_on_tiny_and_degenerate_workspaces(geom):
     batch = ik_kdtree_batch(ws, targets, np.zeros(geom.n))
     for i, t in enumerate(targets):
         _same(batch.result(i), ik_kdtree(ws, t, np.zeros(geom.n)))
+
+
+# --------------------------------------------------------------------------- fast path = general path (property)
+# A target is drawn as (kind, three numbers in [0, 1], an offset in mm, its scale) and placed
+# in the workspace under test: on or near a reachable tip, on the z axis (tips that several
+# configurations share), or anywhere in the bounding box widened by 20 mm.
+_unit = st.floats(0.0, 1.0)
+_target = st.tuples(st.sampled_from(["near", "axis", "box"]), st.tuples(_unit, _unit, _unit),
+                    st.tuples(*[st.floats(-3.0, 3.0)] * 3), st.sampled_from([0.0, 1e-7, 1e-3, 0.3, 1.0]))
+
+
+def _place(ws, drawn):
+    kind, u, offset, scale = drawn
+    P = ws.unique_positions_mm
+    if kind == "near":
+        return P[min(int(u[0] * len(P)), len(P) - 1)] + scale * np.array(offset)
+    if kind == "axis":
+        return np.array([scale, -scale, u[2] * P[:, 2].max()])
+    lo, hi = P.min(0) - 20.0, P.max(0) + 20.0
+    return lo + (hi - lo) * np.array(u)
+
+
+def _identical(a, b):
+    """Every field of two IK results, to the last bit (arrays by value)."""
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            assert np.array_equal(x, y), (f.name, x, y)
+        else:
+            assert x == y and type(x) is type(y), (f.name, x, y)
+
+
+def _check_paths_agree(ws, rows, cost, kw):
+    """ik_kdtree (cell-index fast path) and ik_kdtree_batch (one k = 2 query, vectorised
+    selection) against the general tree path, target by target."""
+    from plc_ctrl.model.ik import _ik_kdtree_tree, ik_kdtree_batch
+
+    targets = np.array([_place(ws, d) for d, _ in rows])
+    refs = np.array([t for _, t in rows]) * math.radians(36)
+    general = [_ik_kdtree_tree(ws, t, r, cost, tol_mm=1e-6, teeth=None, **kw) for t, r in zip(targets, refs)]
+    batch = ik_kdtree_batch(ws, targets, refs, cost, **kw)
+    for i, (t, r, g) in enumerate(zip(targets, refs, general)):
+        _identical(ik_kdtree(ws, t, r, cost, **kw), g)
+        _same(batch.result(i), g)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_target, st.lists(st.integers(0, 9), min_size=5, max_size=5)), min_size=1, max_size=12),
+       st.sampled_from(["reference", "moves", "stiffness"]))
+def test_fast_paths_equal_the_general_path_on_random_targets(arm5, ws5, rows, cost):
+    kw = dict(stiffness_fn=None, direction=None)
+    if cost == "stiffness":
+        kw = dict(stiffness_fn=lambda q: firmed_compliance_q(arm5, q), direction=[1.0, 0.0, 0.5])
+    _check_paths_agree(ws5, rows, cost, kw)
+
+
+@pytest.fixture(scope="module")
+def ws_shared():
+    return build_workspace(ChainGeometry(name="dup", length_mm=[30.0, 30.0, 20.0, 25.0],
+                                         beta_rad=[0.4, 0.0, math.radians(30), 0.3]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(_target, st.lists(st.integers(0, 9), min_size=4, max_size=4)), min_size=1, max_size=8),
+       st.sampled_from(["reference", "moves"]))
+def test_fast_paths_equal_the_general_path_where_most_tips_are_shared(ws_shared, rows, cost):
+    """A straight unit hides joint 2's angle, so most tips have several configurations: the
+    batch tie-breaks a lone shared tip without a second query, the single path falls back."""
+    assert (ws_shared.lone_configuration < 0).mean() > 0.5
+    _check_paths_agree(ws_shared, rows, cost, dict(stiffness_fn=None, direction=None))
