@@ -49,12 +49,20 @@ __all__ = [
 
 CACHE_FORMAT_VERSION = 1
 DEFAULT_QUANTUM_MM = 1e-5
-TREE_LEAFSIZE = 64  # points per k-d tree leaf: faster queries than scipy's 16 (tools/bench_models.py)
+# The workspace's k-d tree, as measured by tools/bench_models.py (docs/models.md §6): node
+# boxes left at their sliding-midpoint split instead of shrunk to the points (compact_nodes
+# False) cut the batch query for targets off the workspace by ~35 % at n = 5 and 6; 32 points
+# a leaf (scipy: 16) is the best of 16-128 over both; unbalanced builds faster and queries at
+# least as fast (n = 6: faster).  None of them changes a result: the queries are exact and every tie-break is a total
+# order.
+TREE_LEAFSIZE = 32
+TREE_COMPACT_NODES = False
 
 
 def workspace_tree(unique_positions_mm) -> cKDTree:
     """The k-d tree over a workspace's unique tips."""
-    return cKDTree(unique_positions_mm, leafsize=TREE_LEAFSIZE, balanced_tree=False)
+    return cKDTree(unique_positions_mm, leafsize=TREE_LEAFSIZE, balanced_tree=False,
+                   compact_nodes=TREE_COMPACT_NODES)
 
 
 def enumerate_tips(length_mm, beta_rad, angle_sets, tool_mm=None) -> np.ndarray:
