@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Benchmarks of the model layer; prints one JSON object (run by `make bench`).
 
-Workspace build (time, peak traced memory) for n = 5, 6 (N = 10), with a balanced and an
-unbalanced k-d tree; k-d tree IK one target at a time (median / p99) and as a batch (per
-target); exact meet-in-the-middle IK for n = 8, 10, 12; locate on the five-unit arm and the
-pipe robot; brute force beside them where the N^n tip array fits in memory.  Targets are
-reported, not asserted (see "targets").
+Workspace build (time, peak traced memory) for n = 5, 6 (N = 10), with the workspace's k-d
+tree settings balanced and unbalanced and with scipy's defaults; k-d tree IK one target at a
+time (median / p99) and as a batch (per target, near the workspace and in the bounding box);
+exact meet-in-the-middle IK for n = 8, 10, 12; locate on the five-unit arm and the pipe robot;
+brute force beside them where the N^n tip array fits in memory.  Targets are reported, not
+asserted (see "targets").
 
 ``--baseline DIR`` loads ``DIR/plc_ctrl/model`` (a checkout of an older commit, e.g.
 ``git worktree add /tmp/base 2f55dd6``) as a second package and measures the same
@@ -33,7 +34,7 @@ from plc_ctrl.model.ik import (  # noqa: E402
     MitmSolver, brute_force_nearest, ik_kdtree, ik_kdtree_batch, joint_angle_sets,
 )
 from plc_ctrl.model.locate import locate_configurations  # noqa: E402
-from plc_ctrl.model.workspace import build_workspace  # noqa: E402
+from plc_ctrl.model.workspace import TREE_COMPACT_NODES, TREE_LEAFSIZE, build_workspace  # noqa: E402
 
 MiB = 1024.0 * 1024.0
 TARGETS = {"build_n5_s": 0.5, "kdtree_query_n5_median_us": 20, "kdtree_batch_n5_per_target_us": 2,
@@ -124,10 +125,22 @@ def bench_workspace_and_kdtree(out, rng, base):
         # the same targets as one batch
         batch, dt = min((timed(lambda: ik_kdtree_batch(ws, tg, ref)) for _ in range(3)), key=lambda r: r[1])
         near, dt_near = min((timed(lambda: ik_kdtree_batch(ws, tg[:k], ref)) for _ in range(3)), key=lambda r: r[1])
+        dt_box = min(timed(lambda: ik_kdtree_batch(ws, tg[k:], ref))[1] for _ in range(3))
         equal = all(np.array_equal(batch.q_rad[i], ik_kdtree(ws, x, ref).q_rad) for i, x in enumerate(tg))
-        out["ik_kdtree_batch"][f"n{n}"] = {"targets": len(tg), "per_target_us": round(dt / len(tg) * 1e6, 2),
-                                           "near_per_target_us": round(dt_near / k * 1e6, 2),
-                                           "equal_to_single": bool(equal)}
+        row = {"targets": len(tg), "per_target_us": round(dt / len(tg) * 1e6, 2),
+               "near_per_target_us": round(dt_near / k * 1e6, 2),
+               "box_per_target_us": round(dt_box / (len(tg) - k) * 1e6, 2), "equal_to_single": bool(equal)}
+        if base and hasattr(base.ik, "ik_kdtree_batch"):  # alternating with the current code, best of 3 each
+            runs = []
+            for _ in range(3):
+                runs.append(timed(lambda: base.ik.ik_kdtree_batch(ws_old, tg, ref)))
+                dt = min(dt, timed(lambda: ik_kdtree_batch(ws, tg, ref))[1])
+            old = runs[0][0]
+            row.update(per_target_us=round(dt / len(tg) * 1e6, 2),
+                       baseline_per_target_us=round(min(t for _, t in runs) / len(tg) * 1e6, 2),
+                       same_answers=all(np.array_equal(getattr(old, f), getattr(batch, f))
+                                        for f in ("q_rad", "position_mm", "error_mm", "solutions")))
+        out["ik_kdtree_batch"][f"n{n}"] = row
         # brute force over the full tip array
         lat = []
         for x in tg[:50]:
@@ -138,13 +151,16 @@ def bench_workspace_and_kdtree(out, rng, base):
 
 
 def tree_balance(ws, targets):
-    """Build time and batch query time (k=2, per target) of a balanced and an unbalanced tree."""
+    """Build time, batch query time (k=2, per target) and single ball query time of the
+    workspace's tree settings, balanced and unbalanced, and of scipy's defaults."""
     from scipy.spatial import cKDTree
 
-    row = {}
-    for name, balanced in (("balanced", True), ("unbalanced", False)):
-        tree, build = min((timed(lambda: cKDTree(ws.unique_positions_mm, balanced_tree=balanced))
-                           for _ in range(3)), key=lambda r: r[1])
+    row = {"tree_leafsize": TREE_LEAFSIZE, "tree_compact_nodes": TREE_COMPACT_NODES}
+    kinds = (("balanced", dict(balanced_tree=True, leafsize=TREE_LEAFSIZE, compact_nodes=TREE_COMPACT_NODES)),
+             ("unbalanced", dict(balanced_tree=False, leafsize=TREE_LEAFSIZE, compact_nodes=TREE_COMPACT_NODES)),
+             ("scipy_default", {}))
+    for name, kw in kinds:
+        tree, build = min((timed(lambda: cKDTree(ws.unique_positions_mm, **kw)) for _ in range(3)), key=lambda r: r[1])
         q = min(timed(lambda: tree.query(targets, k=2))[1] for _ in range(3))
         ball = min(timed(lambda: [tree.query_ball_point(x, 1.0, 2.0, 0.0, 1, False) for x in targets[:200]])[1]
                    for _ in range(3))

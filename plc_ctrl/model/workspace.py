@@ -53,8 +53,8 @@ DEFAULT_QUANTUM_MM = 1e-5
 # boxes left at their sliding-midpoint split instead of shrunk to the points (compact_nodes
 # False) cut the batch query for targets off the workspace by ~35 % at n = 5 and 6; 32 points
 # a leaf (scipy: 16) is the best of 16-128 over both; unbalanced builds faster and queries at
-# least as fast (n = 6: faster).  None of them changes a result: the queries are exact and every tie-break is a total
-# order.
+# least as fast (n = 6: faster).  None of them changes a result: the queries are exact and
+# every tie-break is a total order.
 TREE_LEAFSIZE = 32
 TREE_COMPACT_NODES = False
 
