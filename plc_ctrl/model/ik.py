@@ -181,19 +181,27 @@ def ik_kdtree(
     t = np.asarray(target_mm, float).reshape(3)
     hit = workspace.cell_index.nearest(t, tol_mm + workspace.quantum_mm)
     if hit is not None and hit[2] == 1:
-        lo, hi = workspace.starts[hit[0]], workspace.starts[hit[0] + 1]
-        if hi - lo == 1:
-            return _single_result(workspace, int(workspace.order[lo]), t)
+        cfg = int(workspace.lone_configuration[hit[0]])
+        if cfg >= 0:
+            return _single_result(workspace, cfg, hit[1])  # the index's distance is numpy's norm
     return _ik_kdtree_tree(workspace, t, reference_q_rad, cost, tol_mm=tol_mm, teeth=teeth,
                            stiffness_fn=stiffness_fn, direction=direction)
 
 
-def _single_result(workspace: Workspace, cfg: int, t) -> IKResult:
-    """The result for a target whose nearest point has one configuration and no rival."""
+def _single_result(workspace: Workspace, cfg: int, error_mm: float) -> IKResult:
+    """The result for a target whose nearest point has one configuration and no rival.
+
+    Built without the frozen dataclass's ``__init__``, which costs ~1.4 us where filling the
+    instance dict costs ~0.5 us: the same fields, each set once (the tests hold every field
+    of the result to the tree path's)."""
     q = workspace.q_rad_of(cfg)
-    p = workspace.positions_mm[cfg]
-    return IKResult(q_rad=q, position_mm=p, error_mm=row_norm(p.tolist(), t.tolist()), method="kdtree",
-                    solutions=1, candidates_q_rad=q[None])
+    r = _new_result(IKResult)
+    r.__dict__.update(q_rad=q, position_mm=workspace.positions_mm[cfg], error_mm=error_mm, method="kdtree",
+                      solutions=1, candidates_q_rad=q[None])
+    return r
+
+
+_new_result = object.__new__
 
 
 def _ik_kdtree_tree(workspace: Workspace, t, reference_q_rad, cost, *, tol_mm, teeth, stiffness_fn,
@@ -201,8 +209,9 @@ def _ik_kdtree_tree(workspace: Workspace, t, reference_q_rad, cost, *, tol_mm, t
     """Algorithm 2 through the k-d tree: every configuration within ``tol_mm`` of the best."""
     d, u = workspace.tree.query(t, k=4)
     within = d <= d[0] + tol_mm + workspace.quantum_mm
-    if within.sum() == 1 and workspace.starts[u[0] + 1] - workspace.starts[u[0]] == 1:
-        return _single_result(workspace, int(workspace.order[workspace.starts[u[0]]]), t)  # no rival
+    if within.sum() == 1 and workspace.lone_configuration[u[0]] >= 0:  # no rival
+        cfg = int(workspace.lone_configuration[u[0]])
+        return _single_result(workspace, cfg, row_norm(workspace.positions_mm[cfg].tolist(), t.tolist()))
     if within.all():  # more than 4 unique points tie: ask for all of them
         ids = np.asarray(workspace.tree.query_ball_point(t, d[0] + tol_mm + workspace.quantum_mm))
     else:
@@ -228,10 +237,10 @@ def ik_kdtree_batch(
     """:func:`ik_kdtree` for K targets at once, row for row the same answers.
 
     One vectorised tree query (k=2) finds the targets whose nearest point is the only one
-    within ``tol_mm`` (+ quantum) and has one configuration: that configuration is their
-    answer.  The others take a second query (k=4, as the one-target path), and their
-    tie-breaks run as one lexsort over all of them.  ``reference_q_rad``: (n,) or one row per
-    target.
+    within ``tol_mm`` (+ quantum).  When one configuration reaches that point, it is the
+    answer; when several do, they are tie-broken with no second query.  Only targets with
+    more than one point that close take a second query (k=4, as the one-target path).  All
+    tie-breaks run as one lexsort.  ``reference_q_rad``: (n,) or one row per target.
     """
     if cost not in COSTS:
         raise ValueError(f"unknown cost {cost!r}; expected one of {COSTS}")
@@ -242,11 +251,17 @@ def ik_kdtree_batch(
     out = IKBatchResult(q_rad=np.empty((K, n)), position_mm=np.empty((K, 3)), error_mm=np.empty(K),
                         solutions=np.ones(K, dtype=np.int64), method="kdtree")
     tie = tol_mm + workspace.quantum_mm
-    per_point = np.diff(workspace.starts)
     d, u = workspace.tree.query(T, k=2)
-    fast = (d[:, 1] > d[:, 0] + tie) & (per_point[u[:, 0]] == 1)
-    _fill_single(out, workspace, T, np.flatnonzero(fast), workspace.order[workspace.starts[u[fast, 0]]])
-    rest = np.flatnonzero(~fast)
+    alone = d[:, 1] > d[:, 0] + tie
+    nearest = u[:, 0]
+    lone = workspace.lone_configuration[nearest]
+    fast = alone & (lone >= 0)
+    _fill_single(out, workspace, T, np.flatnonzero(fast), lone[fast])
+    shared = np.flatnonzero(alone & (lone < 0))  # one point, several configurations
+    if len(shared):
+        _select_tied(out, workspace, T, shared, nearest[shared], np.ones(len(shared), dtype=np.int64), refs,
+                     cost, tol_mm, N, stiffness_fn, direction)
+    rest = np.flatnonzero(~alone)
     if not len(rest):
         return out
     d, u = workspace.tree.query(T[rest], k=4)  # as the one-target path

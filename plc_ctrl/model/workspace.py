@@ -49,6 +49,20 @@ __all__ = [
 
 CACHE_FORMAT_VERSION = 1
 DEFAULT_QUANTUM_MM = 1e-5
+# The workspace's k-d tree, as measured by tools/bench_models.py (docs/models.md §6): node
+# boxes left at their sliding-midpoint split instead of shrunk to the points (compact_nodes
+# False) cut the batch query for targets off the workspace by ~35 % at n = 5 and 6; 32 points
+# a leaf (scipy: 16) is the best of 16-128 over both; unbalanced builds faster and queries at
+# least as fast (n = 6: faster).  None of them changes a result: the queries are exact and
+# every tie-break is a total order.
+TREE_LEAFSIZE = 32
+TREE_COMPACT_NODES = False
+
+
+def workspace_tree(unique_positions_mm) -> cKDTree:
+    """The k-d tree over a workspace's unique tips."""
+    return cKDTree(unique_positions_mm, leafsize=TREE_LEAFSIZE, balanced_tree=False,
+                   compact_nodes=TREE_COMPACT_NODES)
 
 
 def enumerate_tips(length_mm, beta_rad, angle_sets, tool_mm=None) -> np.ndarray:
@@ -178,6 +192,12 @@ class Workspace:
         return tuple(np.asarray(s, float).tolist() for s in reversed(self.angle_sets))
 
     @cached_property
+    def lone_configuration(self) -> np.ndarray:
+        """Per unique tip: the one configuration reaching it, or -1 where several share it
+        (the IK fast paths need no tie-break for the former): (U,) int64."""
+        return np.where(np.diff(self.starts) == 1, self.order[self.starts[:-1]], -1)
+
+    @cached_property
     def cell_index(self) -> CellIndex:
         """The unique tips bucketed in cells, for single-target nearest queries (built on
         first use)."""
@@ -282,7 +302,7 @@ def build_workspace(
         )
     pos = enumerate_tips(L, b, sets, tool)
     order, starts, inverse, unique = _group_positions(pos, quantum_mm)
-    tree = cKDTree(unique, balanced_tree=False)  # builds ~2x faster, queries as fast (tools/bench_models.py)
+    tree = workspace_tree(unique)
     return Workspace(
         length_mm=L, beta_rad=b, tool_mm=tool, angle_sets=sets, quantum_mm=float(quantum_mm),
         positions_mm=pos, unique_positions_mm=unique, order=order, starts=starts,
@@ -373,7 +393,7 @@ def load_workspace(path, expected_key: str | None = None) -> Workspace | None:
                 angle_sets=sets, quantum_mm=float(z["quantum_mm"]),
                 positions_mm=z["positions_mm"], unique_positions_mm=unique,
                 order=z["order"], starts=z["starts"], inverse=z["inverse"],
-                tree=cKDTree(unique, balanced_tree=False), key=key,
+                tree=workspace_tree(unique), key=key,
                 known_resolution_mm=float(z["resolution_mm"]) if "resolution_mm" in z.files else None,
             )
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
