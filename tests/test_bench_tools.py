@@ -47,4 +47,5 @@ def test_bench_realtime_reports_the_loop():
 
     r = bench_realtime.one_loop(100, RealtimeRequest())
     assert r["state"] == "STOPPED" and r["period_ms"] == 2.0
-    assert {"lateness", "compute", "spin", "overruns", "cpu_percent", "load_average_1min"} <= set(r)
+    assert {"lateness", "compute", "spin", "overruns", "cpu_percent", "load_average_1min", "controller_step"} <= set(r)
+    assert 0 < r["controller_step"]["p50_ms"] <= r["compute"]["max_ms"]  # a part of the tick's compute

@@ -3,7 +3,8 @@
 plcd's real-time loop (``daemon.run_realtime``, python-can's virtual bus, the simulated robot)
 on the pipe robot at 500 Hz for ``--ticks`` ticks (10⁴: 20 s), idle once started: the lateness
 of each wake-up after its deadline and the compute time per tick (p50 / p99 / max), overruns,
-and the loop thread's CPU use in % of one core. ``--rt`` / ``--cpu N`` as for plcd. With
+and the loop thread's CPU use in % of one core; ``controller_step``: the part of the compute that is
+Controller.step (the rest is the simulator, python-can and the shell). ``--rt`` / ``--cpu N`` as for plcd. With
 ``--compare`` (the default) the same run is repeated with the loop's old wait (asyncio.sleep to
 1.5 ms before the deadline, spin the rest) as ``old_wait``. The machine's load average is
 printed with it: on a shared machine the figures are the machine's as much as the loop's.
@@ -15,7 +16,10 @@ import argparse
 import asyncio
 import json
 import os
+import time
 from pathlib import Path
+
+import numpy as np
 
 from plc_ctrl.config import load_config
 from plc_ctrl.daemon import run_realtime
@@ -25,9 +29,25 @@ from plc_ctrl.runtime import Session, SessionOptions
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _time_controller_step(session: Session) -> list[float]:
+    """Wrap the session's Controller.step to time each call; the list fills as the loop runs."""
+    c, got = session.controller, []
+    inner = c.step
+
+    def timed(now_s, frames):
+        t0 = time.perf_counter()
+        out = inner(now_s, frames)
+        got.append(time.perf_counter() - t0)
+        return out
+
+    c.step = timed  # type: ignore[method-assign]
+    return got
+
+
 def one_loop(ticks: int, rt: RealtimeRequest) -> dict:
     cfg = load_config(ROOT / "config" / "pipe_robot.yaml")
     session = Session(cfg, SessionOptions(bus="python-can"))
+    step_s = _time_controller_step(session)
     load_before = os.getloadavg()[0]
     try:
         timing = asyncio.run(run_realtime(session, ticks * cfg.period_s, rt=RealtimeRequest(
@@ -35,6 +55,10 @@ def one_loop(ticks: int, rt: RealtimeRequest) -> dict:
     finally:
         session.close()
     r = timing.report()
+    ms = np.asarray(step_s) * 1e3
+    # of the compute, the controller's own part (the rest: the simulator, python-can, the journal)
+    r["controller_step"] = {"p50_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
+                            "max_ms": round(float(ms.max()), 3)}
     r["state"] = session.controller.state
     r["load_average_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]  # before, after
     return r
