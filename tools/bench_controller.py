@@ -37,20 +37,26 @@ def stats(xs) -> dict:
             "max_us": round(float(a.max()), 1)}
 
 
-def one_run(cfg: RobotConfig, bus: str) -> tuple[list[float], list[float], int, float, str]:
-    """(Controller.step per tick, whole tick per tick, ticks, wall s, end state) of one lockstep run."""
-    session = Session(cfg, SessionOptions(bus=bus))
-    c = session.controller
-    step_s: list[float] = []
+def time_controller_step(session: Session) -> list[float]:
+    """Wrap the session's Controller.step to time each call (s); the list fills as it runs."""
+    c, got = session.controller, []
     inner = c.step
 
     def timed(now_s, frames):
         t0 = time.perf_counter()
         out = inner(now_s, frames)
-        step_s.append(time.perf_counter() - t0)
+        got.append(time.perf_counter() - t0)
         return out
 
     c.step = timed  # type: ignore[method-assign]
+    return got
+
+
+def one_run(cfg: RobotConfig, bus: str) -> tuple[list[float], list[float], int, float, str]:
+    """(Controller.step per tick, whole tick per tick, ticks, wall s, end state) of one lockstep run."""
+    session = Session(cfg, SessionOptions(bus=bus))
+    c = session.controller
+    step_s = time_controller_step(session)
     session.submit([MoveJoint(ch.name, ch.n_joints, ch.tooth_rad) for ch in cfg.chains])
     tick_s = []
     k = 0

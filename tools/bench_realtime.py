@@ -16,7 +16,6 @@ import argparse
 import asyncio
 import json
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,28 +25,15 @@ from plc_ctrl.daemon import run_realtime
 from plc_ctrl.realtime import RealtimeRequest
 from plc_ctrl.runtime import Session, SessionOptions
 
+from bench_controller import time_controller_step  # (tools/ is on the path: these run as scripts)
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _time_controller_step(session: Session) -> list[float]:
-    """Wrap the session's Controller.step to time each call; the list fills as the loop runs."""
-    c, got = session.controller, []
-    inner = c.step
-
-    def timed(now_s, frames):
-        t0 = time.perf_counter()
-        out = inner(now_s, frames)
-        got.append(time.perf_counter() - t0)
-        return out
-
-    c.step = timed  # type: ignore[method-assign]
-    return got
 
 
 def one_loop(ticks: int, rt: RealtimeRequest) -> dict:
     cfg = load_config(ROOT / "config" / "pipe_robot.yaml")
     session = Session(cfg, SessionOptions(bus="python-can"))
-    step_s = _time_controller_step(session)
+    step_s = time_controller_step(session)
     load_before = os.getloadavg()[0]
     try:
         timing = asyncio.run(run_realtime(session, ticks * cfg.period_s, rt=RealtimeRequest(
