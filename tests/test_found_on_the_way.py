@@ -155,3 +155,43 @@ def test_plc_output_cut_short_by_its_reader_is_no_traceback(tmp_path, monkeypatc
                    str(CONFIG_DIR / "tasks" / "arm_joint1_circle.yaml")])
     assert rc == 0
     sink.close()
+
+
+def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
+    """A load the rear tendon cannot hold tips its rings and latches OVER_TENSION; cleared with
+    the load still on, the held actuator cannot ease the tendon and the node latches again on
+    every clear. The fault names that, with the tension, and what to do — not the start-up
+    advice ("from before … start plcd with --clear-faults"). With the load off the clear holds."""
+    from plc_ctrl.sim.loads import ExternalLoad
+
+    cfg = load_config(config_path("pipe_robot.yaml"))
+    session = Session(cfg, SessionOptions())
+    session.synchronous_journal = True
+    c, chain = session.controller, session.sim.chains["pipe"]
+    k = 0
+
+    def run(seconds: float) -> None:
+        nonlocal k
+        for _ in range(int(seconds / cfg.period_s)):
+            session.tick(k * cfg.period_s)
+            k += 1
+
+    try:
+        run(1.0)
+        assert c.state == "IDLE"
+        chain.loads = [ExternalLoad("pipe", (-8.0, 0.0, 0.0), unit=8)]  # sideways, ~200 mm above the rear's base
+        run(0.1)
+        assert c.state == "FAULT" and session.sim.nodes[1].state == NodeState.FAULT
+        c.request_clear_faults()
+        run(cfg.safety.connect_timeout_s + 0.5)
+        assert c.state == "FAULT"
+        assert ("node 1 (rear) is in FAULT with faults ['OVER_TENSION'] again after the clear: what latched it is "
+                "still there (its tendon reads ") in c.fault_reason
+        assert ("above its max_tension_n 80 N: a held actuator cannot ease it; take the load off the robot, or "
+                "slacken that tendon by hand, then clear)") in c.fault_reason
+        chain.loads = []
+        c.request_clear_faults()
+        run(2.0)
+        assert c.state == "IDLE", c.fault_reason
+    finally:
+        session.close()

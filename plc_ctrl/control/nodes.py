@@ -189,6 +189,9 @@ class NodeSupervisor:
     def _why_not_ready(self, mon: NodeMonitor) -> str:
         if not mon.seen:
             return f"{mon.who}: no heartbeat"
+        if mon.state == NodeState.FAULT and self._clearing:  # it latched again on every clear sent
+            return (f"{mon.who} is in FAULT with faults {fault_names(mon.faults)} again after the clear: what "
+                    f"latched it is still there{self._what_persists(mon)}")
         if mon.state == NodeState.FAULT:
             return (f"{mon.who} is in FAULT with faults {fault_names(mon.faults)} from before: check it, "
                     f"then start plcd with --clear-faults")
@@ -199,6 +202,14 @@ class NodeSupervisor:
         if mon.identify is None:
             return f"{mon.who}: no Identify"
         return f"{mon.who}: {self.identify_problem(mon)}"
+
+    def _what_persists(self, mon: NodeMonitor) -> str:
+        tension = mon.status.get("tension_n")
+        if not mon.faults & Fault.OVER_TENSION or tension is None:
+            return ""
+        limit = next(g.max_tension_n for c in self.cfg.chains for g in c.groups if g.node_id == mon.node_id)
+        return (f" (its tendon reads {tension:.1f} N, above its max_tension_n {limit:g} N: a held actuator "
+                f"cannot ease it; take the load off the robot, or slacken that tendon by hand, then clear)")
 
     def identify_problem(self, mon: NodeMonitor) -> str:
         ident = mon.identify
