@@ -17,7 +17,7 @@ from firmware_protocol import Frame
 from plc_ctrl.io.bus import new_virtual_channel, to_message
 from plc_ctrl.io.faultbus import Delay, Drop
 
-from .conftest import SHIPPED_CONFIGS, load_tool
+from .conftest import SHIPPED_CONFIGS, config_path, load_tool
 
 soak = load_tool("soak")
 
@@ -114,3 +114,51 @@ def test_soak_cli_checks_its_arguments(capsys):
     assert soak.main(["--config", "no_such_robot.yaml"]) == 2
     err = capsys.readouterr().err
     assert "--ticks must be at least 1" in err and "no such config 'no_such_robot.yaml'" in err
+
+
+# -- the soak's operator puts a stiffness step's load on once the step is done --------------------
+
+def _pipe_session(hooks):
+    from plc_ctrl.config import load_config
+    from plc_ctrl.runtime import Session, SessionOptions
+
+    cfg = load_config(config_path("pipe_robot.yaml"))
+    session = Session(cfg, SessionOptions())
+    session.synchronous_journal = True
+    session.hooks.extend(hooks)
+    return cfg, session
+
+
+def _run(session, cfg, k: int, seconds: float) -> int:
+    for _ in range(int(seconds / cfg.period_s)):
+        session.tick(k * cfg.period_s)
+        k += 1
+    return k
+
+
+def test_a_stiffness_steps_load_comes_on_when_the_step_is_done():
+    """Found by the 10^6-tick soak of the pipe robot: a step making the rear slack declared a tip
+    load (3.6 N; the dry run checks it with the tensions after the change, where a slack group
+    holds nothing). Put on as the step started, it met the rear still locked at 45 N: a lever of
+    ~400 mm tipped all thirteen rings, the tendon stretched to ~260 N, OVER_TENSION latched, and
+    with the load still on every clear latched it again — goals stopped for good. The operator
+    puts the load on once the robot is set for it."""
+    from plc_ctrl.control.goals.kinds import SLACK, DeclaredLoad, SetStiffness
+
+    mirror = soak.LoadMirror()
+    cfg, session = _pipe_session([mirror])
+    c = session.controller
+    try:
+        k = _run(session, cfg, 0, 1.0)
+        assert c.state == "IDLE"
+        load = DeclaredLoad("pipe", (-3.36, -1.21, -0.49), 0)
+        goal = SetStiffness("pipe", ("rear", "j14", "j16"), SLACK, "t", load=load)
+        soak.dry_run_from(c).step("stiffness", goal)  # the dry run accepts it (a PlanError otherwise)
+        session.submit([goal])
+        k = _run(session, cfg, k, 0.1)
+        assert c.state.startswith("EXECUTING_STIFFNESS") and session.sim.chains["pipe"].loads == []
+        _run(session, cfg, k, 3.0)
+        assert c.state == "IDLE" and c.fault_reason is None and c.goal_records[-1]["outcome"] == "done"
+        assert [ld.force_n for ld in session.sim.chains["pipe"].loads] == [load.force_n] and mirror.deferred == 1
+    finally:
+        session.close()

@@ -11,7 +11,8 @@ group free, no tension beyond the maximum, locked estimates on a tooth). Meanwhi
   unit) or ``load: none``. Each batch is dry-run first from where the robot is (its estimate,
   programmed tensions and declared load), as plcd checks a task file; what the dry run refuses
   is counted and another is drawn. The simulator carries the load the controller was told of
-  (an ``ExternalLoad``) from the moment the goal that declares it starts.
+  (an ``ExternalLoad``) from the moment the goal that declares it starts — a stiffness step's
+  from the moment it is done (``LoadMirror``).
 - **an operator who looked**: joints that became uncertain get a ``set_estimate`` from the
   simulator's truth now and then, so absolute moves keep running.
 - **bus fault episodes** (``plc_ctrl.io.faultbus``): drops, delays, duplicates and reorders — on
@@ -26,7 +27,8 @@ at the start, after the first tenth of the ticks (warm) and at the end.
     python tools/soak.py [--ticks 1000000] [--config five_unit_arm.yaml ...] [--seed 1] [--progress]
 
 prints ``{"seed", "ticks", "robots": {config: {...}}}`` and exits 1 if a run failed: an invariant
-broke, an "internal error" fault, or a known joint differed from the simulator's at the end.
+broke, an "internal error" fault, the robot was not back to idle a minute after a fault (a
+recovery loop: goals stop), or a known joint differed from the simulator's at the end.
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ FIRST_EPISODE_S = 1.0
 HOLD_AFTER_FAULT_S = 0.2  # the robot held at its fault this long before the clear
 CLEAR_RETRY_S = 2.0  # a clear that did not bring the robot back is asked again after this
 FINISH_S = 60.0  # at the end: at most this long to reach idle
+NO_RECOVERY_S = 60.0  # a robot not back to idle this long after a fault, clears and all: a failure
 BATCH_ATTEMPTS = 12  # draws per batch before falling back to a recovery batch
 
 
@@ -196,19 +199,52 @@ def draw_episode(rng: np.random.Generator, cfg: RobotConfig, now_s: float, first
 
 
 class LoadMirror:
-    """A tick hook: each chain of the simulator carries the load the controller declares for it."""
+    """A tick hook: each chain of the simulator carries the load the controller declares for it,
+    put on as an operator would. A load declared on a move or a wait is there from the moment
+    that goal starts (the robot checks it in every configuration the goal passes, the first
+    included). A ``stiffness`` step's load is the one the new tension is for (it is checked with
+    the tensions after the change, ``auto`` sizes them for it): the old load comes off as the
+    step starts and the new one goes on once the step is done — not while a group is still at a
+    tension that was never meant to hold it (a tip load on the pipe robot's rear, still locked
+    at 42 N on its way to slack, tips all thirteen rings and latches OVER_TENSION). A step that
+    does not get done leaves its load off: the robot was never set for it."""
 
     def __init__(self) -> None:
         self.last: dict[str, DeclaredLoad] = {}
+        self.pending: dict[str, tuple[DeclaredLoad, int]] = {}  # chain → (load, index of its goal's record)
+        self.deferred = 0
 
     def __call__(self, session: Session, now_s: float, frames_out) -> None:
-        declared = session.controller.declared_load
+        c = session.controller
+        if self.pending:
+            self._settle(session, c.goal_records)
+        declared = c.declared_load
         if declared == self.last:
             return
-        for name, chain in session.sim.chains.items():
+        stiffening = c.state.startswith("EXECUTING_STIFFNESS")
+        for name in session.sim.chains:
             ld = declared.get(name)
-            chain.loads = [] if ld is None else [ExternalLoad(name, ld.force_n, unit=ld.unit, offset_mm=ld.offset_mm)]
+            if ld == self.last.get(name):
+                continue
+            self.pending.pop(name, None)
+            if ld is not None and stiffening:  # on when the step that declared it is done
+                self.pending[name] = (ld, len(c.goal_records))
+                self.deferred += 1
+                ld = None
+            self._put(session, name, ld)
         self.last = dict(declared)
+
+    def _settle(self, session: Session, records: list[dict]) -> None:
+        for name, (ld, index) in list(self.pending.items()):
+            if len(records) > index:
+                del self.pending[name]
+                if records[index]["outcome"] == "done":
+                    self._put(session, name, ld)
+
+    @staticmethod
+    def _put(session: Session, name: str, ld: DeclaredLoad | None) -> None:
+        session.sim.chains[name].loads = ([] if ld is None else
+                                          [ExternalLoad(name, ld.force_n, unit=ld.unit, offset_mm=ld.offset_mm)])
 
 
 class EventCounter:
@@ -219,6 +255,7 @@ class EventCounter:
         self.fault_reasons: Counter[str] = Counter()
         self.joints_made_uncertain = 0
         self.internal_errors: list[str] = []
+        self.last_fault_reason = ""
         self.faults_during: Counter[str] = Counter()  # by the bus episode on when the fault struck
         self.context: Callable[[], str] = lambda: "none"
 
@@ -227,6 +264,7 @@ class EventCounter:
         self.counts[name] += 1
         if name == "fault":
             reason = str(e.get("reason"))
+            self.last_fault_reason = reason
             self.fault_reasons[gist(reason)] += 1
             self.faults_during[self.context()] += 1
             if reason.startswith("internal error"):
@@ -427,7 +465,8 @@ class Soak:
         self.session = Session(cfg, SessionOptions(wrap_host_bus=wrap, log=self.events))
         self.session.synchronous_journal = True
         self.checker = InvariantChecker(cfg)
-        self.session.hooks += [self.checker, LoadMirror()]
+        self.loads = LoadMirror()
+        self.session.hooks += [self.checker, self.loads]
         self.c = self.session.controller
         self.goals = GoalMaker(cfg, self.rng)
         self.outcomes: Counter[str] = Counter()
@@ -471,6 +510,9 @@ class Soak:
         if c.top_state == "FAULT":
             if self.fault_since is None:
                 self.fault_since = self.now_s
+            if self.now_s - self.fault_since > NO_RECOVERY_S:  # a recovery loop: goals have stopped
+                raise SoakFailure(f"not back to idle {NO_RECOVERY_S:g} s after a fault ({self.events.counts['clear_faults']} "
+                                  f"clears so far); the last fault: {self.events.last_fault_reason}")
             held = self.now_s - self.fault_since >= HOLD_AFTER_FAULT_S
             if held and not self.bus.active and self.now_s - self.last_clear_s >= CLEAR_RETRY_S:
                 c.request_clear_faults()
@@ -594,7 +636,8 @@ def soak(config: str | Path, ticks: int, seed: int, progress: bool = False, hook
                   "dry_run_refused": sum(gm.dry_run_refused.values()), "recovery_batches": gm.recovery_batches},
         "dry_run_refusals": dict(gm.dry_run_refused.most_common(6)),
         "runtime_errors": {k: dict(v.most_common(6)) for k, v in s.errors.items()},
-        "loads": {"declared": gm.loads_declared, "removed": gm.loads_removed},
+        "loads": {"declared": gm.loads_declared, "removed": gm.loads_removed,
+                  "on_when_stiffness_done": s.loads.deferred},
         "faults": s.events.counts["fault"],
         "clears": s.events.counts["clear_faults"],
         "fault_reasons": dict(s.events.fault_reasons.most_common(10)),
