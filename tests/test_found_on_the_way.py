@@ -157,6 +157,23 @@ def test_plc_output_cut_short_by_its_reader_is_no_traceback(tmp_path, monkeypatc
     sink.close()
 
 
+class PipeLockstep:
+    """The pipe robot in lockstep, ticked by hand: ``run(seconds)``."""
+
+    def __init__(self, *hooks):
+        self.cfg = load_config(config_path("pipe_robot.yaml"))
+        self.session = Session(self.cfg, SessionOptions())
+        self.session.synchronous_journal = True
+        self.session.hooks.extend(hooks)
+        self.c, self.chain = self.session.controller, self.session.sim.chains["pipe"]
+        self.k = 0
+
+    def run(self, seconds: float) -> None:
+        for _ in range(int(seconds / self.cfg.period_s)):
+            self.session.tick(self.k * self.cfg.period_s)
+            self.k += 1
+
+
 def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
     """A load the rear tendon cannot hold tips its rings and latches OVER_TENSION; cleared with
     the load still on, the held actuator cannot ease the tendon and the node latches again on
@@ -164,18 +181,8 @@ def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
     advice ("from before … start plcd with --clear-faults"). With the load off the clear holds."""
     from plc_ctrl.sim.loads import ExternalLoad
 
-    cfg = load_config(config_path("pipe_robot.yaml"))
-    session = Session(cfg, SessionOptions())
-    session.synchronous_journal = True
-    c, chain = session.controller, session.sim.chains["pipe"]
-    k = 0
-
-    def run(seconds: float) -> None:
-        nonlocal k
-        for _ in range(int(seconds / cfg.period_s)):
-            session.tick(k * cfg.period_s)
-            k += 1
-
+    p = PipeLockstep()
+    cfg, session, c, chain, run = p.cfg, p.session, p.c, p.chain, p.run
     try:
         run(1.0)
         assert c.state == "IDLE"
@@ -193,5 +200,33 @@ def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
         c.request_clear_faults()
         run(2.0)
         assert c.state == "IDLE", c.fault_reason
+    finally:
+        session.close()
+
+
+def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
+    """Found by the pipe robot's soak: the shaft was left wound to 288 N·mm against its locked
+    joints (what a 30 N ring holds) and a stiffness step took j16 to 10.7 N, whose teeth hold
+    103 N·mm. The ring climbed its flanks, the tendon watch saw tipping, the tension fell below
+    engage ('tendon snapped?') and every start-up after a clear failed to lock it at 10.7 N
+    again, for good. The step is refused instead, naming the tension that would hold."""
+    from plc_ctrl.control.goals.kinds import SetStiffness
+
+    p = PipeLockstep(InvariantChecker(load_config(config_path("pipe_robot.yaml"))))
+    cfg, session, c, chain, run = p.cfg, p.session, p.c, p.chain, p.run
+    try:
+        run(1.0)
+        chain.twist_rad = 0.144  # wound up against the locked rings (each at 40-45 N holds it)
+        chain._settled = None
+        run(0.5)
+        assert c.state == "IDLE" and c.shaft_torque(cfg.chains[0]) == 288.0
+        session.submit([SetStiffness("pipe", ("j16",), 10.7, "t"), SetStiffness("pipe", ("j16",), 38.0, "t2")])
+        run(3.0)
+        assert c.state == "IDLE" and c.fault_reason is None
+        refused, done = c.goal_records[-2:]
+        assert refused["outcome"] == "refused" and refused["error"] == (
+            "chain 'pipe': group 'j16' at 10.7 N would hold 103 N·mm on joint 16; the shaft is wound to 288 N·mm "
+            "(× safety 1.25): its ring would climb its flanks and could slip a tooth; 37.6 N would hold it")
+        assert done["outcome"] == "done" and c.programmed_tensions()["j16"] == 38.0  # that one holds it
     finally:
         session.close()

@@ -6,6 +6,10 @@ group the least tension that holds the declared load in the configuration the ch
 ``safety.overload_safety_factor``, at least the lock tension). A locked group changes tension
 in TENSION mode along a jerk-limited ramp (its rings stay meshed); a slack group is locked again
 at the new tension (its joints stay uncertain: they may have moved while compliant).
+
+A locked ring also carries the shaft's torque (a shaft left wound up against its locked joints):
+a group is not softened below the tension whose teeth hold what the shaft measures, × the safety
+factor, or its ring would climb its flanks and be carried over onto another tooth.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import math
 import numpy as np
 
 from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
+from plc_ctrl.model.teeth import unit_hold_per_tension_mm
 
 from ..locking import PENDING
 from ..overload import first_overload, required_tensions_n
@@ -87,6 +92,28 @@ def check_after(cfg: RobotConfig, chain: ChainConfig, q_rad: np.ndarray, tension
     return None if over is None else f"chain {chain.name!r}: {over.describe()}"
 
 
+def shaft_torque_problem(chain: ChainConfig, targets: dict[str, float | str], before: dict[str, float | str],
+                         torque_nmm: float, safety_factor: float) -> str | None:
+    """Why softening a locked group to its target would let the shaft's torque turn one of its rings
+    (the torque × the safety factor above what its teeth hold at the target), or None. A group
+    made slack, or not softened, is not checked (slack lets go anyway; more tension only helps)."""
+    per_n = unit_hold_per_tension_mm(chain.units)
+    for name, target in targets.items():
+        was = before.get(name)
+        if target == SLACK or was == SLACK or was is None or float(target) >= float(was):
+            continue
+        g = _group(chain, name)
+        j = min(g.joints, key=lambda k: per_n[k - 1])  # the weakest ring of the group
+        hold = per_n[j - 1] * float(target)
+        if safety_factor * abs(torque_nmm) <= hold:
+            continue
+        need = safety_factor * abs(torque_nmm) / per_n[j - 1]
+        return (f"group {name!r} at {float(target):g} N would hold {hold:.0f} N·mm on joint {j}; the shaft is "
+                f"wound to {abs(torque_nmm):.0f} N·mm (× safety {safety_factor:g}): its ring would climb its "
+                f"flanks and could slip a tooth; {min(need, g.max_tension_n):.1f} N would hold it")
+    return None
+
+
 class StiffnessExecutor(Executor):
     state = "STIFFNESS"
 
@@ -105,11 +132,17 @@ class StiffnessExecutor(Executor):
         except StiffnessError as e:
             self.refuse(f"chain {chain.name!r}: {e}")
             return
-        after = dict(ctl.programmed_tensions_or_slack())
+        before = ctl.programmed_tensions_or_slack()
+        after = dict(before)
         after.update(self.targets)
         why = check_after(ctl.cfg, chain, q, after, load)
         if why:
             self.refuse(why)
+            return
+        why = shaft_torque_problem(chain, self.targets, before, ctl.shaft_torque(chain),
+                                   ctl.cfg.safety.overload_safety_factor)
+        if why:
+            self.refuse(f"chain {chain.name!r}: {why}")
             return
         self.pending: dict[str, str] = {}  # group → "release" / "lock" / "retension"
         self.since_s = now_s
