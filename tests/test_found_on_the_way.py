@@ -155,3 +155,78 @@ def test_plc_output_cut_short_by_its_reader_is_no_traceback(tmp_path, monkeypatc
                    str(CONFIG_DIR / "tasks" / "arm_joint1_circle.yaml")])
     assert rc == 0
     sink.close()
+
+
+class PipeLockstep:
+    """The pipe robot in lockstep, ticked by hand: ``run(seconds)``."""
+
+    def __init__(self, *hooks):
+        self.cfg = load_config(config_path("pipe_robot.yaml"))
+        self.session = Session(self.cfg, SessionOptions())
+        self.session.synchronous_journal = True
+        self.session.hooks.extend(hooks)
+        self.c, self.chain = self.session.controller, self.session.sim.chains["pipe"]
+        self.k = 0
+
+    def run(self, seconds: float) -> None:
+        for _ in range(int(seconds / self.cfg.period_s)):
+            self.session.tick(self.k * self.cfg.period_s)
+            self.k += 1
+
+
+def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
+    """A load the rear tendon cannot hold tips its rings and latches OVER_TENSION; cleared with
+    the load still on, the held actuator cannot ease the tendon and the node latches again on
+    every clear. The fault names that, with the tension, and what to do — not the start-up
+    advice ("from before … start plcd with --clear-faults"). With the load off the clear holds."""
+    from plc_ctrl.sim.loads import ExternalLoad
+
+    p = PipeLockstep()
+    cfg, session, c, chain, run = p.cfg, p.session, p.c, p.chain, p.run
+    try:
+        run(1.0)
+        assert c.state == "IDLE"
+        chain.loads = [ExternalLoad("pipe", (-8.0, 0.0, 0.0), unit=8)]  # sideways, ~200 mm above the rear's base
+        run(0.1)
+        assert c.state == "FAULT" and session.sim.nodes[1].state == NodeState.FAULT
+        c.request_clear_faults()
+        run(cfg.safety.connect_timeout_s + 0.5)
+        assert c.state == "FAULT"
+        assert ("node 1 (rear) is in FAULT with faults ['OVER_TENSION'] again after the clear: what latched it is "
+                "still there (its tendon reads ") in c.fault_reason
+        assert ("above its max_tension_n 80 N: a held actuator cannot ease it; take the load off the robot, or "
+                "slacken that tendon by hand, then clear)") in c.fault_reason
+        chain.loads = []
+        c.request_clear_faults()
+        run(2.0)
+        assert c.state == "IDLE", c.fault_reason
+    finally:
+        session.close()
+
+
+def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
+    """Found by the pipe robot's soak: the shaft was left wound to 288 N·mm against its locked
+    joints (what a 30 N ring holds) and a stiffness step took j16 to 10.7 N, whose teeth hold
+    103 N·mm. The ring climbed its flanks, the tendon watch saw tipping, the tension fell below
+    engage ('tendon snapped?') and every start-up after a clear failed to lock it at 10.7 N
+    again, for good. The step is refused instead, naming the tension that would hold."""
+    from plc_ctrl.control.goals.kinds import SetStiffness
+
+    p = PipeLockstep(InvariantChecker(load_config(config_path("pipe_robot.yaml"))))
+    cfg, session, c, chain, run = p.cfg, p.session, p.c, p.chain, p.run
+    try:
+        run(1.0)
+        chain.twist_rad = 0.144  # wound up against the locked rings (each at 40-45 N holds it)
+        chain._settled = None
+        run(0.5)
+        assert c.state == "IDLE" and c.shaft_torque(cfg.chains[0]) == 288.0
+        session.submit([SetStiffness("pipe", ("j16",), 10.7, "t"), SetStiffness("pipe", ("j16",), 38.0, "t2")])
+        run(3.0)
+        assert c.state == "IDLE" and c.fault_reason is None
+        refused, done = c.goal_records[-2:]
+        assert refused["outcome"] == "refused" and refused["error"] == (
+            "chain 'pipe': group 'j16' at 10.7 N would hold 103 N·mm on joint 16; the shaft is wound to 288 N·mm "
+            "(× safety 1.25): its ring would climb its flanks and could slip a tooth; 37.6 N would hold it")
+        assert done["outcome"] == "done" and c.programmed_tensions()["j16"] == 38.0  # that one holds it
+    finally:
+        session.close()
