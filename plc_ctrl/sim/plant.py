@@ -96,6 +96,7 @@ class SimChain:
         self.hand_turns: list[tuple[float, int, float]] = []  # (t, joint, rad) turns that took
         groups = cfg.groups
         self._slack_mm = np.array([g.slack_position_mm for g in groups], dtype=float)
+        self._slack_mm.flags.writeable = False  # effective_slack_mm hands it out as it is
         self._stiffness_n_per_mm = np.array([g.stiffness_n_per_mm for g in groups], dtype=float)
         self._engage_n = np.array([g.engage_tension_n for g in groups], dtype=float)
         self._rise_n = np.zeros(len(groups))  # load-induced tension rise per group, this step
