@@ -230,3 +230,46 @@ def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
         assert done["outcome"] == "done" and c.programmed_tensions()["j16"] == 38.0  # that one holds it
     finally:
         session.close()
+
+
+def test_a_soft_group_found_free_with_its_joint_off_tooth_is_locked_firm_enough_to_seat():
+    """Found by the bench's soak: after a fault the soft (15 N) group was found below engage with
+    its ring off its tooth (an outage mid-move). Locked again at 15 N, the ring cammed home
+    against the shaft it wound up, hung on its flanks, the tendon chattered at engage and never
+    reached 15 N: 'did not lock at start-up' after every clear, for good. A group with an
+    uncertain joint is locked at least at its lock_tension_min_n."""
+    from plc_ctrl.control.goals.kinds import SetStiffness
+
+    cfg = load_config(config_path("bench_single_unit.yaml"))
+    session = Session(cfg, SessionOptions())
+    session.synchronous_journal = True
+    c, chain, node = session.controller, session.sim.chains["bench"], session.sim.nodes[1]
+    k = 0
+
+    def run(seconds: float) -> None:
+        nonlocal k
+        for _ in range(int(seconds / cfg.period_s)):
+            session.tick(k * cfg.period_s)
+            k += 1
+
+    try:
+        run(1.0)
+        session.submit([SetStiffness("bench", ("j1",), 15.0, "soft")])
+        run(1.5)
+        assert c.state == "IDLE" and c.programmed_tensions()["j1"] == 15.0
+        node.silenced = True  # an outage: the host holds everything
+        run(0.2)
+        assert c.state == "FAULT"
+        node.silenced = False
+        node.position_mm = node.target_mm = 2.49  # the tendon let go below engage (9.8 N) …
+        chain.q_rad[0] = R(81.77)  # … and the ring turned off its tooth
+        chain._settled = None
+        run(0.2)
+        c.request_clear_faults()
+        run(3.0)
+        assert c.state == "IDLE", c.fault_reason
+        assert c.programmed_tensions()["j1"] == cfg.group("j1").lock_tension_min_n
+        assert chain.engaged[0] and abs(math.degrees(chain.q_rad[0]) - 72.0) < 1e-6  # seated on its tooth
+        assert not c.estimate.known("bench", 1)  # found free: still uncertain
+    finally:
+        session.close()

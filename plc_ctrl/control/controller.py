@@ -420,6 +420,14 @@ class Controller:
                     if self.estimate.off_tooth_rad(c.name, j) > 1e-6:
                         self.doubt(c.name, [j], "locked at start-up from an angle off its teeth (a fault or clear "
                                    "mid-move?): its angle is dead-reckoned", now_s)
+                drv = self.tendons[g.name]
+                if (not drv.slack and drv.target_tension_n < g.lock_tension_min_n
+                        and any(not self.estimate.known(c.name, j) for j in g.joints)):
+                    # a ring that may sit off its tooth cams home only against what the shaft holds:
+                    # locked soft it can hang on its flanks, chattering at engage, never settling
+                    self.event("lock_firmer_at_start", level="warning", chain=c.name, group=g.name,
+                               programmed_n=drv.target_tension_n, tension_n=g.lock_tension_min_n)
+                    drv.target_tension_n = g.lock_tension_min_n
                 self.event("locking_at_start", chain=c.name, group=g.name, tension_n=tension)
                 j = g.joints[0]
                 others_hold = all(self.why_group_not_holding(c, o) is None for o in c.groups if o.name != g.name)
