@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from firmware_protocol import DecodeMemo, Frame, Mode, NodeKind, ProtocolError, encode
+from firmware_protocol import DecodeMemo, Frame, Mode, ProtocolError, encode
 from plc_ctrl.config import ChainConfig, RobotConfig, TendonGroupConfig
 
 from . import safety
