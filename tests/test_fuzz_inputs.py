@@ -88,7 +88,10 @@ def test_task_strategy_draws_every_step_kind_and_load_form():
     seen: set[str] = set()
     loads: set[str] = set()
 
-    @settings(max_examples=150, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    # derandomized: a coverage check over random draws must not depend on the run's luck (150 random
+    # examples once drew no set_estimate step)
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
     @given(fuzz.configs.flatmap(lambda c: fuzz.task_data(c, hostile=False)))
     def draw(data):
         for step in data["steps"]:
