@@ -4,8 +4,15 @@
   tension, not tipping); the move is journaled ``in_motion`` and, where a journal is kept, the
   tendon is released only once that record is durable; then the tendon ramps to its released
   position until the measured tension is below ``safety.free_tension_n``.
-- ROTATE: the shaft turns by the planned (shortest) multiple of a tooth while the joint is dead
-  reckoned from the *measured* shaft angle.
+- ROTATE: the shaft turns the joint to its planned tooth (the shortest multiple of a tooth from
+  where it was locked) while the joint is dead reckoned from the *measured* shaft.
+- Dead reckoning counts the shaft's far end, which turns with the free joint: the measured motor
+  angle less the shaft's wind-up, ``τ / k_shaft`` (its measured torque over its torsional
+  stiffness), from the moment the tendon begins to let go. A shaft left wound against the locked
+  chain (a stall, a relock camming its ring, a screw) unwinds through the joint as its ring lets go,
+  the motor still: counting the motor alone would miss that turn, and one of more than half a tooth
+  would relock the joint on a neighbouring tooth while claiming the planned one. The turn aims at
+  the planned tooth from where the joint is then.
 - LOCK: the group is pulled back, in TENSION mode, to the tension it had before the move.
 - VERIFY: the actuator holds where the tension was reached and two fresh status samples confirm
   the lock, and the rings meshed (``locking.py``: a ring tooth on tooth is seated first); the
@@ -50,6 +57,8 @@ class JointMover:
     shaft_start_rad: float = 0.0
     shaft_target_rad: float = 0.0
     joint_start_rad: float = 0.0
+    release_joint_rad: float = 0.0  # the joint's estimate and the shaft's far end as the tendon began to let go
+    release_far_end_rad: float = 0.0
     turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
     done: bool = False
 
@@ -65,6 +74,11 @@ class JointMover:
         """This move itself ends the drive when another group's ring tips (a screw does: the
         tipping is its reaction); otherwise a ring tipping while this joint is free is a fault."""
         return False
+
+    def far_end_rad(self) -> float:
+        """The shaft's far end (it turns with the free joint): the measured motor angle less its wind-up."""
+        ctl, chain = self.ctl, self.chain
+        return ctl.shaft_angle(chain) - ctl.shaft_torque(chain) / chain.shaft.torsional_stiffness_nmm_per_rad
 
     def blocked_by(self) -> str | None:
         """Why this move may not start now (another group of the chain does not hold), or None."""
@@ -113,9 +127,12 @@ class JointMover:
                 return
             self.released = True
             self.phase_start_s = now_s
+            self.release_joint_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
+            self.release_far_end_rad = self.far_end_rad()
             ctl.release_group(chain, group, now_s)
             ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
                       delta_teeth=mv.delta_teeth)
+        self._dead_reckon()  # a wound shaft turns the joint as its ring lets go
         drv = ctl.tendons[group.name]
         elapsed = now_s - self.phase_start_s
         if drv.ramp_done(now_s) and ctl.tension(group) < sfty.free_tension_n:
@@ -131,8 +148,9 @@ class JointMover:
     def _start_rotation(self, now_s: float) -> None:
         ctl, mv, chain = self.ctl, self.move, self.chain
         self.shaft_start_rad = ctl.shaft_angle(chain)
-        self.shaft_target_rad = self.shaft_start_rad + mv.delta_rad
         self.joint_start_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
+        # to the planned tooth from where the joint is now (the shaft's wind-up may have turned it)
+        self.shaft_target_rad = self.shaft_start_rad + (self.release_joint_rad + mv.delta_rad - self.joint_start_rad)
         # the commanded shaft may differ from the measured one by the tracking error: start from
         # the measured angle (after a clear, too), so the command never jumps
         ctl.shaft_cmd_rad[chain.name] = self.shaft_start_rad
@@ -147,7 +165,7 @@ class JointMover:
         assert self.shaft_move is not None
         ctl.shaft_cmd_rad[chain.name] = self.shaft_move.position_at(now_s)
         measured = ctl.shaft_angle(chain)
-        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.joint_start_rad + (measured - self.shaft_start_rad)
+        self._dead_reckon()
         settled = self.shaft_move.done(now_s) and ctl.last_shaft_sent.get(chain.name) == self.shaft_target_rad
         if settled and abs(measured - self.shaft_target_rad) <= chain.shaft.position_tolerance_rad:
             group = self.group
@@ -160,11 +178,12 @@ class JointMover:
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
     def _dead_reckon(self) -> None:
-        """Until its ring meshes the joint is free: whatever turns it (a hand, a load) back-drives
-        the held motor, so the joint is still counted from the measured shaft angle."""
+        """From the moment its ring begins to let go until it meshes, the joint turns with the shaft's
+        far end: whatever turns it (the motor, the shaft unwinding, a hand, a load) shows in the
+        measured shaft angle and torque."""
         ctl, mv, chain = self.ctl, self.move, self.chain
-        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.joint_start_rad + (ctl.shaft_angle(chain)
-                                                                              - self.shaft_start_rad)
+        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (self.far_end_rad()
+                                                                                - self.release_far_end_rad)
 
     def _check_still_after_turn(self, now_s: float) -> None:
         """The motor holds while the ring relocks: if it moved, something turned the joint then."""
