@@ -132,7 +132,7 @@ class JointMover:
             ctl.release_group(chain, group, now_s)
             ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
                       delta_teeth=mv.delta_teeth)
-        self._dead_reckon()  # a wound shaft turns the joint as its ring lets go
+        self._count_far_end()  # a wound shaft turns the joint as its ring lets go
         drv = ctl.tendons[group.name]
         elapsed = now_s - self.phase_start_s
         if drv.ramp_done(now_s) and ctl.tension(group) < sfty.free_tension_n:
@@ -177,13 +177,16 @@ class JointMover:
             ctl.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
-    def _dead_reckon(self) -> None:
+    def _count_far_end(self) -> None:
         """From the moment its ring begins to let go until it meshes, the joint turns with the shaft's
         far end: whatever turns it (the motor, the shaft unwinding, a hand, a load) shows in the
         measured shaft angle and torque."""
         ctl, mv, chain = self.ctl, self.move, self.chain
         ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (self.far_end_rad()
                                                                                 - self.release_far_end_rad)
+
+    def _dead_reckon(self) -> None:
+        self._count_far_end()
 
     def _check_still_after_turn(self, now_s: float) -> None:
         """The motor holds while the ring relocks: if it moved, something turned the joint then."""

@@ -192,9 +192,9 @@ class ScrewMover(JointMover):
         at or behind where the drive stopped: turning it on would load the screw (and them) again."""
         tooth = self.chain.tooth_rad
         q = self.ctl.estimate.q_rad[self.chain.name][self.move.joint - 1]
-        if self.seated or self.slipped:
-            progress = self.goal.sign * (q - self.joint_start_rad) / tooth
-            return self.joint_start_rad + self.goal.sign * math.floor(progress + 1e-6) * tooth
+        if self.seated or self.slipped:  # (counted from the tooth it was locked at)
+            progress = self.goal.sign * (q - self.release_joint_rad) / tooth
+            return self.release_joint_rad + self.goal.sign * math.floor(progress + 1e-6) * tooth
         return round(q / tooth) * tooth
 
     def _begin_align(self, now_s: float) -> None:
@@ -229,7 +229,7 @@ class ScrewMover(JointMover):
     def _end_drive(self, now_s: float) -> None:
         ctl, chain, goal = self.ctl, self.chain, self.goal
         ctl.shaft_torque_limit_nmm.pop(chain.name, None)
-        delta = int(round((self.relock_rad - self.joint_start_rad) / chain.tooth_rad))
+        delta = int(round((self.relock_rad - self.release_joint_rad) / chain.tooth_rad))
         self.move = dataclasses.replace(self.move, delta_teeth=delta)  # the relock's tooth
         self.turned_shaft_rad = ctl.shaft_angle(chain)
         ctl.shaft_cmd_rad[chain.name] = self.turned_shaft_rad
