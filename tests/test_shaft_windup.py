@@ -6,7 +6,11 @@ the joint to its planned tooth from where the unwinding left it.
 Counting the motor alone missed that turn: with more than half a tooth of wind-up the joint
 relocked on the neighbouring tooth while the estimate claimed the planned one (wrong while known:
 the invariant checker's joint check fails), and with less the relock cammed the joint back and wound
-the shaft up again, move after move."""
+the shaft up again, move after move.
+
+The count through the torque is only as good as the torque reading, so where it rests on the
+reading for a quarter tooth or more (a larger wind-up than the shipped robots' motors can store,
+or a sensor gone wrong) the joint is left uncertain: landed on its tooth, but not claimed."""
 
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ import pytest
 from plc_ctrl.config import RobotConfig, load_config
 from plc_ctrl.control.controller import MoveJoint
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.sim.faults import PlantFault
 
 from .conftest import InvariantChecker, assert_angles_equal, config_path
 
@@ -59,12 +64,40 @@ def test_a_move_lands_on_its_planned_tooth_however_far_the_shaft_unwinds(tmp_pat
     r, chain, checker = move_on_wound_shaft(cfg, twist_deg, joint)
     assert r["state"] == "STOPPED", r["fault"]
     want = [36.0 if j == joint else 0.0 for j in range(1, 6)]
-    assert r["uncertain_joints"] == []
+    assert_angles_equal(r["q_deg_true"], want)  # not 72° (or 0°): the unwinding was seen, and the turn aimed for it
     assert_angles_equal(r["q_deg_estimated"], want)
-    assert_angles_equal(r["q_deg_true"], want)  # not 72° (or 0°): the unwinding was seen
+    # 20° of it rests on the torque reading: more than a quarter tooth, so not claimed known
+    assert r["uncertain_joints"] == [joint]
+    assert "rests on the shaft's torque reading for 18.9°" in r["uncertain_reasons"][str(joint)]  # 20° less the friction's 1.1°
     assert checker.known_checks > 0
     # and the shaft is left with no more wind-up than the joint's friction takes
     assert abs(math.degrees(chain.twist_rad)) <= friction_lag_deg(cfg) + 0.5
+
+
+@pytest.mark.parametrize("bias_nmm", [300.0, 700.0, -700.0])
+def test_a_torque_reading_gone_wrong_mid_move_leaves_the_joint_uncertain_not_wrong(tmp_path, bias_nmm):
+    """A torque sensor that takes on an offset while the ring lets go moves the count (and the aim)
+    by offset / stiffness: 17–40° here, a tooth off or more; the joint is doubted, never claimed."""
+    cfg = soft_shaft_arm(tmp_path)
+    session = Session(cfg, SessionOptions())
+    checker = InvariantChecker(cfg)  # it fails a known joint that is not where the robot is
+    session.hooks.append(checker)
+    c = session.controller
+    session.submit([MoveJoint("arm", 5, math.radians(36.0))])
+    k = 0
+    while not c.state.endswith("_RELEASE"):
+        session.tick(k * cfg.period_s)
+        k += 1
+    shaft_node = cfg.chains[0].shaft.node_id
+    session.sim.inject(PlantFault("sensor_bias", start_s=(k + 3) * cfg.period_s, node=shaft_node,
+                                  signal="torque_nmm", value=bias_nmm))
+    while c.busy or c.top_state not in ("IDLE", "FAULT"):
+        session.tick(k * cfg.period_s)
+        k += 1
+        assert k < 5000
+    session.close()
+    assert c.estimate.uncertain_joints("arm") == [5]
+    assert checker.known_checks > 0
 
 
 def test_a_move_on_a_shipped_robot_leaves_the_shaft_unwound():

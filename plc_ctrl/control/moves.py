@@ -59,6 +59,7 @@ class JointMover:
     joint_start_rad: float = 0.0
     release_joint_rad: float = 0.0  # the joint's estimate and the shaft's far end as the tendon began to let go
     release_far_end_rad: float = 0.0
+    release_shaft_rad: float = 0.0
     turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
     done: bool = False
 
@@ -129,6 +130,7 @@ class JointMover:
             self.phase_start_s = now_s
             self.release_joint_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
             self.release_far_end_rad = self.far_end_rad()
+            self.release_shaft_rad = ctl.shaft_angle(chain)
             ctl.release_group(chain, group, now_s)
             ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
                       delta_teeth=mv.delta_teeth)
@@ -198,6 +200,26 @@ class JointMover:
                            f"turned while its ring relocked (the shaft moved {math.degrees(moved):.1f}° after the "
                            f"turn ended)", now_s)
 
+    def _check_count_on_tooth(self, now_s: float) -> None:
+        """The ring has meshed, so the joint sits on a tooth. Its count is doubted when it rests on
+        the torque reading for a quarter tooth or more (the shaft unwound or wound that much since
+        the ring let go: each N·mm of torque error is 1 / torsional_stiffness rad of angle error, and
+        a reading off by half a tooth's worth would claim the wrong tooth), or when it is a quarter
+        tooth or more off the tooth the ring meshed on (the shaft's readings do not describe the
+        joint). Within a quarter tooth a torque error cannot move the claim to another tooth."""
+        ctl, mv, chain = self.ctl, self.move, self.chain
+        quarter = 0.25 * chain.tooth_rad
+        wound_rad = (self.release_far_end_rad - self.far_end_rad()) + (ctl.shaft_angle(chain) - self.release_shaft_rad)
+        off_rad = ctl.estimate.off_tooth_rad(chain.name, mv.joint)
+        if abs(wound_rad) >= quarter:
+            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for "
+                      f"{math.degrees(abs(wound_rad)):.1f}° (the shaft's wind-up changed by "
+                      f"{abs(wound_rad) * chain.shaft.torsional_stiffness_nmm_per_rad:.0f} N·mm since its ring let go)", now_s)
+        elif off_rad >= quarter:
+            ctl.doubt(chain.name, [mv.joint], f"its count was {math.degrees(off_rad):.1f}° off its tooth when its "
+                      f"ring meshed (shaft torque {ctl.shaft_torque(chain):.0f} N·mm): the shaft's angle or torque "
+                      f"reading is off", now_s)
+
     def _tick_lock(self, now_s: float) -> None:
         self._dead_reckon()
         progress = self.ctl.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
@@ -215,6 +237,7 @@ class JointMover:
             ctl.fault(f"joint {mv.joint}: {progress}")
             return
         self._check_still_after_turn(now_s)
+        self._check_count_on_tooth(now_s)
         teeth = ctl.commit_lock(chain, group, now_s)
         self.done = True
         if teeth[mv.joint] != mv.to_tooth:
