@@ -24,6 +24,11 @@ def test_bench_controller_results_and_triggers():
     assert r["lockstep_speedup"] > 0 and r["lockstep_speedup_python_can"] > 0
     t = bench_controller.bench_task(ROOT / "config" / "tasks" / "gripper_fingertip.yaml", runs=1)
     assert t["config"] == "gripper" and t["lockstep_speedup"] > 0 and t["lockstep_speedup_python_can"] > 0
+    parts = t["parts_us_per_tick"]
+    assert set(parts) == {"controller_step", "sim_receive", "plant_step", "node_ticks", "whole_tick"}
+    assert all(v > 0 for v in parts.values())
+    assert sum(v for k, v in parts.items() if k != "whole_tick") < parts["whole_tick"]  # parts of the tick
+    assert t["speedup_if_only_controller_step"] > 0
     trig = bench_controller.bench_triggers(rounds=8)
     assert set(trig) == {f"{k}{s}" for k in ("robot_hsm_trigger_us", "joint_machine_trigger_us", "group13_trigger_us")
                          for s in ("", "_transitions")}

@@ -7,7 +7,9 @@ in-process exchange lockstep uses, and through python-can's virtual bus (the old
 ``..._python_can``) in the same run. Lockstep is deterministic, so the runs repeat the same ticks:
 a tick's figure is its median over the runs (the machine is shared: this drops a tick preempted
 in one run), a speedup is the best run's. ``tasks``: the same two speedups for the shipped task
-files. ``triggers``: one trigger of each state machine through the trigger tables the controller
+files, and where a task's tick goes (``parts_us_per_tick``: Controller.step, the simulator's
+receive, the plants' steps, the nodes' ticks, the whole tick) with the speedup lockstep would reach
+if everything but Controller.step cost nothing. ``triggers``: one trigger of each state machine through the trigger tables the controller
 uses and through transitions itself (``..._transitions``), and the trigger of a 13-joint tendon
 group (the pipe robot's rear group) both ways.
 """
@@ -96,6 +98,46 @@ TASK_CONFIGS = {"arm_reconfigure": "five_unit_arm.yaml", "gripper_fingertip": "g
                 "pipe_front": "pipe_robot.yaml", "pipe_screw": "pipe_robot.yaml"}
 
 
+def tick_parts(session: Session) -> dict[str, float]:
+    """Wrap the parts of a lockstep tick to time them (s, summed); the dict fills as it runs."""
+    spent = {"controller_step": 0.0, "sim_receive": 0.0, "plant_step": 0.0, "node_ticks": 0.0}
+    clock = time.perf_counter
+
+    def timed(obj, name: str, part: str) -> None:
+        inner = getattr(obj, name)
+
+        def run(*args):
+            t0 = clock()
+            out = inner(*args)
+            spent[part] += clock() - t0
+            return out
+        setattr(obj, name, run)
+
+    timed(session.controller, "step", "controller_step")
+    timed(session.sim, "receive", "sim_receive")
+    for chain in session.sim.chains.values():
+        timed(chain, "step", "plant_step")
+    for node in session.sim.nodes.values():
+        timed(node, "tick", "node_ticks")
+    return spent
+
+
+def task_parts(cfg: RobotConfig, goals) -> dict:
+    """Where a task's lockstep tick goes (µs a tick, a run of its own: the timers cost a little), and
+    the speedup lockstep could reach were everything but Controller.step free."""
+    session = Session(cfg, SessionOptions(bus="auto"))
+    spent = tick_parts(session)
+    session.submit(list(goals))
+    t0 = time.perf_counter()
+    r = run_lockstep(session)
+    wall = time.perf_counter() - t0
+    session.close()
+    per_tick = {k: round(1e6 * v / r["ticks"], 1) for k, v in spent.items()}
+    per_tick["whole_tick"] = round(1e6 * wall / r["ticks"], 1)
+    return {"parts_us_per_tick": per_tick,
+            "speedup_if_only_controller_step": round(1e6 * cfg.period_s / per_tick["controller_step"], 1)}
+
+
 def bench_task(task_path: Path, runs: int) -> dict:
     cfg = load_config(ROOT / "config" / TASK_CONFIGS[task_path.stem])
     task = load_task(task_path, cfg, starting_estimate(cfg, None)[0])
@@ -112,7 +154,7 @@ def bench_task(task_path: Path, runs: int) -> dict:
             best[name] = max(best.get(name, 0.0), r["sim_s"] / wall)
     return {"task": task_path.name, "config": cfg.name, "sim_s": r["sim_s"], "ticks": r["ticks"],
             "lockstep_speedup": round(best["exchange"], 1),
-            "lockstep_speedup_python_can": round(best["python_can"], 1)}
+            "lockstep_speedup_python_can": round(best["python_can"], 1), **task_parts(cfg, task.goals)}
 
 
 def _per_trigger_us(fire, rounds: int) -> float:
