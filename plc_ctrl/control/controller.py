@@ -541,6 +541,8 @@ class Controller:
             self.event("goals_aborted", level="warning", why=error, where=[ex.where])
         else:
             self.goals_failed += 1
+            if outcome == "failed":  # a refusal was said at the start (goal_refused)
+                self.event("goal_failed", level="error", where=ex.where, error=error)
 
     def _apply_load(self, goal: Any) -> None:
         load = getattr(goal, "load", KEEP_LOAD)
