@@ -41,6 +41,7 @@ MAX_CLIENTS = 16
 MAX_BUFFER_BYTES = 1 << 20  # a client's unsent lines beyond this: it is too slow, dropped
 MAX_SUN_PATH = 107  # bytes of a Unix socket path (sun_path less its NUL)
 RECENT_GOALS = 20  # goal records in a status
+KEPT_SUBMISSIONS = 1000  # submissions a wait may name (older ended ones are forgotten)
 LOOP_WINDOW = 1250  # ticks the status's loop timing covers (5 s at 250 Hz)
 LOOP_REPORT_EVERY_S = 0.25  # its percentiles are recomputed at most this often
 LEVELS = ("debug", "info", "warning", "error")
@@ -176,30 +177,76 @@ class _Lines:
 
 class GoalBook:
     """Which goals came in which submission, and how each ended (the controller's goal records).
-    A submission's goals are named ``#N steps[i]`` so their records can be told apart."""
+    A submission's goals are named ``#N steps[i]`` so their records can be told apart.
+
+    A daemon runs for weeks: the book keeps the newest ``KEPT_SUBMISSIONS`` submissions (older
+    ended ones are forgotten, and counted; the event log has every goal's end). It reads the
+    controller's window of goal records at every submission, status and wait: submissions run one
+    at a time, so a submission's records are read before the window can drop them. A record
+    dropped unread all the same (a queue longer than the window, aborted at once) is counted
+    (``unread``), and its goal is reported ``unknown``."""
 
     def __init__(self, controller: Any):
         self.c = controller
         self.submissions: dict[int, list[str]] = {}
         self.ended: dict[str, dict[str, Any]] = {}
+        self._wheres: set[str] = set()  # the goals of the submissions kept
         self._seen = 0
         self._next = 1
+        self.forgotten = 0
+        self.unread = 0
+        self._unsettled = False  # records were dropped unread: their goals are to be marked unknown
+        self._first = 0 if controller.goals else 1  # the first submission's number
         self.version = 0  # changes with every submission (a status built before it is stale)
         if controller.goals:  # a --run task queued before the API started
-            self.submissions[0] = [g.where for g in controller.goals]
+            self._keep(0, [g.where for g in controller.goals])
 
     def add(self, goals: list[Any]) -> tuple[int, list[Any]]:
+        self._update()
         n, self._next = self._next, self._next + 1
         self.version += 1
         named = [dataclasses.replace(g, where=f"#{n} {g.where}") for g in goals]
-        self.submissions[n] = [g.where for g in named]
+        self._keep(n, [g.where for g in named])
+        self._forget_old()
         return n, named
 
+    def _keep(self, n: int, wheres: list[str]) -> None:
+        self.submissions[n] = wheres
+        self._wheres.update(wheres)
+
+    def _forget_old(self) -> None:
+        """The oldest ended submissions beyond ``KEPT_SUBMISSIONS`` go, with their records."""
+        while len(self.submissions) > KEPT_SUBMISSIONS:
+            n = next(iter(self.submissions))
+            if any(w not in self.ended for w in self.submissions[n]):
+                return  # still running (submissions run in order)
+            for w in self.submissions.pop(n):
+                del self.ended[w]
+                self._wheres.discard(w)
+            self.forgotten += 1
+
     def _update(self) -> None:
-        records = self.c.goal_records
-        for r in records[self._seen:]:
-            self.ended[r["where"]] = r
-        self._seen = len(records)
+        records, lost = self.c.goal_records.since(self._seen)
+        self.unread += lost
+        self._unsettled = self._unsettled or lost > 0
+        for r in records:
+            if r["where"] in self._wheres:
+                self.ended[r["where"]] = r
+        self._seen = self.c.goal_records.total
+        if self._unsettled and not self.c.busy:  # nothing queued or running: what has not ended, ended unread
+            for w in self._wheres:
+                self.ended.setdefault(w, {"where": w, "outcome": "unknown", "error":
+                                          "its record left the controller's window unread (the event log has it)"})
+            self._unsettled = False
+
+    def why_unknown(self, n: int) -> str:
+        """Why ``wait n`` names no submission it can answer for."""
+        if self._first <= n < self._next:
+            return (f"submission {n} is forgotten: plcd keeps the newest {KEPT_SUBMISSIONS} "
+                    f"(the event log has its goals)")
+        ns = list(self.submissions)
+        known = ", ".join(map(str, ns)) if len(ns) <= 10 else f"{ns[0]} … {ns[-1]}"
+        return f"no submission {n} (known: {known or 'none'})"
 
     def outcome(self, n: int) -> dict[str, Any] | None:
         """None while a goal of submission ``n`` is queued or running; else its records."""
@@ -217,10 +264,12 @@ class GoalBook:
         waiting = set(queued)
         running = None
         if c.busy:
-            running = next((w for ws in self.submissions.values() for w in ws
+            running = next((w for ws in reversed(self.submissions.values()) for w in ws  # the newest runs
                             if w not in self.ended and w not in waiting), None)
         return {"queued": queued, "running": running, "done": c.goals_done, "failed": c.goals_failed,
-                "aborted": c.goals_aborted, "recent": list(c.goal_records[-RECENT_GOALS:])}
+                "aborted": c.goals_aborted, "recent": c.goal_records[-RECENT_GOALS:],
+                "records": {"kept": len(c.goal_records), "dropped": c.goal_records.dropped,
+                            "unread": self.unread, "submissions_forgotten": self.forgotten}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -548,7 +597,7 @@ class ApiServer:
         n = r.integer("submission", lo=0)
         r.finish()
         if n not in self.book.submissions:
-            raise ApiError(f"request: submission: no submission {n} (known: {sorted(self.book.submissions)})")
+            raise ApiError(f"request: submission: {self.book.why_unknown(n)}")
         task = asyncio.get_running_loop().create_task(self._wait(client, rid, n))
         self._waits.add(task)
         task.add_done_callback(self._waits.discard)

@@ -256,6 +256,9 @@ def _print_human(result: dict[str, Any], task: Task | None) -> None:
     for g in result.get("goals", []):
         if g["outcome"] != "done":
             print(f"  goal {g['where'] or g['kind']} ({g['kind']}) {g['outcome']}" + (f": {g['error']}" if g.get("error") else ""))
+    dropped = {k: n for k, n in result.get("dropped", {}).items() if n}
+    if dropped:
+        print(f"  the oldest records were dropped ({', '.join(f'{n} {k}' for k, n in dropped.items())}): the event log has every goal")
     for n in result.get("nodes_not_disabled", []):
         print(f"  not disabled at stop: {n} (its watchdog will trip; check the bus)")
     for n in result.get("notes", []):

@@ -228,6 +228,7 @@ class Session:
             "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
             "robot_states": list(c.robot.history),
             "goals": list(c.goal_records),
+            "dropped": c.records_dropped(),  # the oldest goal records and states past the windows
             "nodes_not_disabled": list(c.nodes_not_disabled),
             "ticks": c.stats["ticks"],
             "stats": dict(c.stats),

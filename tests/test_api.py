@@ -130,7 +130,8 @@ def test_status_has_the_result_shapes_and_the_socket_is_private(plcd):
     assert s["q_deg_estimated"] == [0.0, 0.0, 0.0, 0.0, 0.0]  # a plain list for one chain, as --json
     assert s["uncertain_joints"] == [] and s["uncertain_reasons"] == {}
     assert set(s["tension_n"]) == {"j1", "j2", "j3", "j4", "j5"}
-    assert s["goals"] == {"queued": [], "running": None, "done": 0, "failed": 0, "aborted": 0, "recent": []}
+    assert s["goals"] == {"queued": [], "running": None, "done": 0, "failed": 0, "aborted": 0, "recent": [],
+                          "records": {"kept": 0, "dropped": 0, "unread": 0, "submissions_forgotten": 0}}
     assert {n["state"] for n in s["nodes"].values()} == {"OPERATIONAL"}
     assert all(n["heartbeat_age_s"] is not None and n["heartbeat_age_s"] < 1.0 for n in s["nodes"].values())
     assert s["loop"]["period_ms"] == 4.0 and s["loop"]["ticks"] > 0 and "p99_ms" in s["loop"]["lateness"]

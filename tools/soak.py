@@ -66,6 +66,7 @@ from plc_ctrl.control.goals.kinds import (
     goal_kind,
 )
 from plc_ctrl.control.planner import PlanError
+from plc_ctrl.control.recent import Recent
 from plc_ctrl.io.faultbus import Delay, Drop, Duplicate, Fault, FaultBus, Reorder, by_message, by_node
 from plc_ctrl.runtime import Session, SessionOptions
 from plc_ctrl.sim import SimRobot
@@ -228,17 +229,18 @@ class LoadMirror:
                 continue
             self.pending.pop(name, None)
             if ld is not None and stiffening:  # on when the step that declared it is done
-                self.pending[name] = (ld, len(c.goal_records))
+                self.pending[name] = (ld, c.goal_records.total)
                 self.deferred += 1
                 ld = None
             self._put(session, name, ld)
         self.last = dict(declared)
 
-    def _settle(self, session: Session, records: list[dict]) -> None:
+    def _settle(self, session: Session, records: Recent[dict]) -> None:
         for name, (ld, index) in list(self.pending.items()):
-            if len(records) > index:
+            if records.total > index:
                 del self.pending[name]
-                if records[index]["outcome"] == "done":
+                ended, _ = records.since(index)
+                if ended and ended[0]["outcome"] == "done":  # (none: the window overran it; left off)
                     self._put(session, name, ld)
 
     @staticmethod
@@ -532,14 +534,16 @@ class Soak:
             self.session.submit(self.goals.batch(c, self.session.sim))
 
     def _read_outcomes(self) -> None:
-        records = self.c.goal_records
-        for r in records[self._seen_records:]:
+        records, unread = self.c.goal_records.since(self._seen_records)
+        if unread:  # read every tick: none, unless one tick ends more goals than the window holds
+            self.outcomes["unread"] += unread
+        for r in records:
             outcome = r["outcome"]
             self.outcomes[outcome] += 1
             self.by_kind.setdefault(r["kind"], Counter())[outcome] += 1
             if outcome in self.errors and r.get("error"):
                 self.errors[outcome][gist(str(r["error"]))] += 1
-        self._seen_records = len(records)
+        self._seen_records = self.c.goal_records.total
 
     # -- the end -------------------------------------------------------------------------------
     def finish(self) -> None:
@@ -582,10 +586,14 @@ class SoakFailure(Exception):
 
 
 def kept_lengths(s: Soak) -> dict[str, int]:
-    """Lengths of what the controller and simulator keep for the whole run (what can grow)."""
+    """Lengths of what the controller and simulator keep (what can grow): the controller's records
+    are windows, with what they dropped beside them; the simulator's event lists are whole."""
     c, sim = s.c, s.session.sim
-    return {"goal_records": len(c.goal_records), "robot_history": len(c.robot.history),
+    dropped = c.records_dropped()
+    return {"goal_records": len(c.goal_records), "goal_records_dropped": dropped["goals"],
+            "robot_history": len(c.robot.history), "robot_history_dropped": dropped["robot_states"],
             "joint_history": sum(len(m.history) for m in c.joints.values()),
+            "joint_history_dropped": dropped["joint_states"],
             **{f"sim_{k}": sum(len(getattr(ch, k)) for ch in sim.chains.values())
                for k in ("slip_events", "perch_events", "ambiguous_events")}}
 

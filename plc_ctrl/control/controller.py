@@ -32,11 +32,17 @@ from .locking import PENDING, Locking
 from .overload import TendonWatch
 from .setpoint_frames import SetpointFrames
 from .planner import moves_hold_problem, programmed_hold_problem
+from .recent import Recent
 from .states import (UNLOCKED, JointModel, RobotModel, begin_trigger, fire_group, make_joint_machine,
                      make_robot_machine, phase_trigger)
 from .tendons import TendonDriver, tension_tolerance_n
 
 __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLoad", "NodeMonitor"]
+
+# Goal records kept: the newest 10 000 (plcd runs for weeks; the soak ends ~3000 goals per 10^6
+# ticks). A shipped task has at most 11 goals and a test 48, so a one-shot run reports all of its
+# goals; the event log has every goal's end (goal_done, goal_failed, goal_refused, goals_aborted).
+GOAL_RECORDS_KEPT = 10_000
 
 
 class Controller:
@@ -78,7 +84,7 @@ class Controller:
         self.goals: list[Goal] = []
         self._exec: Executor | None = None
         self.declared_load: dict[str, DeclaredLoad] = {}
-        self.goal_records: list[dict[str, Any]] = []
+        self.goal_records: Recent[dict[str, Any]] = Recent(GOAL_RECORDS_KEPT)
         self._needed: dict[str, set[int]] = {}  # chain → joints the goals that ran relied on
         self._prepare: dict[str, tuple[ChainConfig, TendonGroupConfig]] = {}
         self._phase_start_s = 0.0
@@ -152,6 +158,11 @@ class Controller:
         for (chain, j), m in self.joints.items():
             out.setdefault(chain, {})[j] = list(m.history)
         return out
+
+    def records_dropped(self) -> dict[str, int]:
+        """How many of the oldest goal records and states the windows dropped (0: the lists are whole)."""
+        return {"goals": self.goal_records.dropped, "robot_states": self.robot.history.dropped,
+                "joint_states": sum(m.history.dropped for m in self.joints.values())}
 
     def q_deg(self) -> dict[str, list[float]]:
         return self.estimate.q_deg()

@@ -26,8 +26,18 @@ from typing import Any
 from transitions import Machine
 from transitions.extensions import HierarchicalMachine
 
+from .recent import Recent
+
 JOINT_STATES = ["LOCKED", "LOOSENING", "FREE", "ROTATING", "LOCKING"]
 UNLOCKED = ("LOOSENING", "FREE", "ROTATING")  # the states a lock starts from
+
+# The state histories keep a recent window: a daemon runs for weeks (the soak enters ~14 000 robot
+# states per 10^6 ticks). A joint move is 5 joint states, a goal ~5 robot states: these hold ~200
+# moves of one joint and ~2000 goals, where a shipped task enters at most 75 robot states and 51
+# of one joint, and a test 185 and 115 — a one-shot run still reports its whole history.
+ROBOT_HISTORY_KEPT = 10_000
+JOINT_HISTORY_KEPT = 1_000
+
 JOINT_TRANSITIONS = [
     {"trigger": "release", "source": "LOCKED", "dest": "LOOSENING"},
     {"trigger": "freed", "source": "LOOSENING", "dest": "FREE"},
@@ -108,12 +118,12 @@ def robot_transitions() -> list[dict[str, Any]]:
 
 
 class JointModel:
-    """One joint's state, with the list of states it went through."""
+    """One joint's state, with the states it went through (the newest ``JOINT_HISTORY_KEPT``)."""
 
     def __init__(self, chain: str, joint: int):
         self.chain = chain
         self.joint = joint
-        self.history: list[str] = ["LOCKED"]
+        self.history: Recent[str] = Recent(JOINT_HISTORY_KEPT, ["LOCKED"])
 
     def record_state(self) -> None:
         self.history.append(self.state)  # type: ignore[attr-defined]
@@ -121,10 +131,10 @@ class JointModel:
 
 class RobotModel:
     """The robot's state (a leaf name such as ``EXECUTING_RECONFIGURE_ROTATE``), with every state
-    entered, in order."""
+    entered, in order (the newest ``ROBOT_HISTORY_KEPT``)."""
 
     def __init__(self) -> None:
-        self.history: list[str] = ["CONNECTING"]
+        self.history: Recent[str] = Recent(ROBOT_HISTORY_KEPT, ["CONNECTING"])
 
     def record_state(self) -> None:
         self.history.append(self.state)  # type: ignore[attr-defined]
