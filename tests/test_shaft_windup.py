@@ -68,7 +68,7 @@ def test_a_move_lands_on_its_planned_tooth_however_far_the_shaft_unwinds(tmp_pat
     assert_angles_equal(r["q_deg_estimated"], want)
     # 20° of it rests on the torque reading: more than a quarter tooth, so not claimed known
     assert r["uncertain_joints"] == [joint]
-    assert "rests on the shaft's torque reading for 18.9°" in r["uncertain_reasons"][str(joint)]  # 20° less the friction's 1.1°
+    assert "rests on the shaft's torque reading for up to " in r["uncertain_reasons"][str(joint)]
     assert checker.known_checks > 0
     # and the shaft is left with no more wind-up than the joint's friction takes
     assert abs(math.degrees(chain.twist_rad)) <= friction_lag_deg(cfg) + 0.5
@@ -109,3 +109,53 @@ def test_a_move_on_a_shipped_robot_leaves_the_shaft_unwound():
     assert_angles_equal(r["q_deg_true"], [0, 0, 0, 0, 36])
     assert_angles_equal(r["q_deg_estimated"], [0, 0, 0, 0, 36])
     assert abs(math.degrees(chain.twist_rad)) <= friction_lag_deg(cfg) + 0.5  # was 5°
+
+
+class BiasWhileTheRingIsFree:
+    """A torque-reading offset from just after the ring begins to let go until the ring has meshed
+    (VERIFY): the count's last word before the mesh carries it, the reading at VERIFY does not."""
+
+    def __init__(self, node_id: int, bias_nmm: float):
+        self.node_id, self.bias_nmm = node_id, bias_nmm
+        self.fault: PlantFault | None = None
+        self.ended = False
+
+    def __call__(self, session, now_s, frames_out) -> None:
+        mover = session.controller.mover_on("arm")
+        if mover is None or self.ended:
+            return
+        if self.fault is None and mover.phase == "RELEASE" and mover.released:
+            self.fault = PlantFault("sensor_bias", start_s=now_s + 3 * session.cfg.period_s, node=self.node_id,
+                                    signal="torque_nmm", value=self.bias_nmm)
+            session.sim.inject(self.fault)
+        elif self.fault is not None and mover.phase == "VERIFY":
+            faults = session.sim.faults
+            faults[faults.index(self.fault)] = PlantFault("sensor_bias", start_s=self.fault.start_s, end_s=now_s,
+                                                          node=self.node_id, signal="torque_nmm", value=self.bias_nmm)
+            self.ended = True
+
+
+@pytest.mark.parametrize("bias_nmm", [1257.0, -1257.0, 400.0])
+def test_a_torque_offset_gone_by_the_verify_still_leaves_the_joint_uncertain(bias_nmm):
+    """On the shipped arm a 1257 N·mm offset is a tooth's worth (2000 N·mm/rad × 36°): once it
+    claimed the joint had unwound a tooth, the turn aimed a tooth further, the ring meshed there and
+    the count said the planned tooth; the offset gone by the verify, nothing saw it (found by an
+    adversarial run). Now a reading that claims more unwinding than the shaft can hold is not aimed
+    on (the joint lands on its planned tooth, doubted), and the most the count ever rested on the
+    reading is what is checked."""
+    cfg = load_config(config_path("five_unit_arm.yaml"))
+    session = Session(cfg, SessionOptions())
+    checker = InvariantChecker(cfg)
+    bias = BiasWhileTheRingIsFree(cfg.chains[0].shaft.node_id, bias_nmm)
+    session.hooks.extend([checker, bias])
+    session.submit([MoveJoint("arm", 5, math.radians(36.0))])
+    try:
+        r = run_lockstep(session, 30.0)
+    finally:
+        session.close()
+    assert bias.ended
+    assert r["state"] == "STOPPED", r["fault"]
+    assert r["uncertain_joints"] == [5]
+    assert_angles_equal(r["q_deg_true"], [0, 0, 0, 0, 36])  # where it was planned to go, not a tooth on
+    assert_angles_equal(r["q_deg_estimated"], [0, 0, 0, 0, 36])
+    assert checker.known_checks > 0

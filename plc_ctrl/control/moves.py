@@ -60,6 +60,9 @@ class JointMover:
     release_joint_rad: float = 0.0  # the joint's estimate and the shaft's far end as the tendon began to let go
     release_far_end_rad: float = 0.0
     release_shaft_rad: float = 0.0
+    torque_reliance_rad: float = 0.0  # the most of the count that has rested on the torque reading
+    release_torque_nmm: float = 0.0
+    torque_trusted: bool = True  # False once the reading claimed more unwinding than the shaft can hold
     turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
     done: bool = False
 
@@ -77,9 +80,11 @@ class JointMover:
         return False
 
     def far_end_rad(self) -> float:
-        """The shaft's far end (it turns with the free joint): the measured motor angle less its wind-up."""
+        """The shaft's far end (it turns with the free joint): the measured motor angle less its wind-up
+        (counted as at the release once the torque reading has been found wrong: the motor alone)."""
         ctl, chain = self.ctl, self.chain
-        return ctl.shaft_angle(chain) - ctl.shaft_torque(chain) / chain.shaft.torsional_stiffness_nmm_per_rad
+        torque_nmm = ctl.shaft_torque(chain) if self.torque_trusted else self.release_torque_nmm
+        return ctl.shaft_angle(chain) - torque_nmm / chain.shaft.torsional_stiffness_nmm_per_rad
 
     def blocked_by(self) -> str | None:
         """Why this move may not start now (another group of the chain does not hold), or None."""
@@ -129,6 +134,7 @@ class JointMover:
             self.released = True
             self.phase_start_s = now_s
             self.release_joint_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
+            self.release_torque_nmm = ctl.shaft_torque(chain)
             self.release_far_end_rad = self.far_end_rad()
             self.release_shaft_rad = ctl.shaft_angle(chain)
             ctl.release_group(chain, group, now_s)
@@ -151,8 +157,17 @@ class JointMover:
         ctl, mv, chain = self.ctl, self.move, self.chain
         self.shaft_start_rad = ctl.shaft_angle(chain)
         self.joint_start_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
-        # to the planned tooth from where the joint is now (the shaft's wind-up may have turned it)
-        self.shaft_target_rad = self.shaft_start_rad + (self.release_joint_rad + mv.delta_rad - self.joint_start_rad)
+        # to the planned tooth from where the joint is now (the shaft's wind-up may have turned it) —
+        # unless the torque reading says it unwound more than the shaft can hold: then the reading
+        # is wrong, and turning on it would drive the joint off its plan
+        unwound_rad = self.joint_start_rad - self.release_joint_rad - (self.shaft_start_rad - self.release_shaft_rad)
+        if abs(unwound_rad) > self._storable_wind_up_rad():
+            ctl.doubt(chain.name, [mv.joint], f"the shaft's torque reading says it unwound {math.degrees(abs(unwound_rad)):.1f}° "
+                      f"as the ring let go, more than the shaft can hold ({math.degrees(self._storable_wind_up_rad()):.1f}°)", now_s)
+            unwound_rad = 0.0
+            self.torque_trusted = False
+            self._count_far_end()
+        self.shaft_target_rad = self.shaft_start_rad + mv.delta_rad - unwound_rad
         # the commanded shaft may differ from the measured one by the tracking error: start from
         # the measured angle (after a clear, too), so the command never jumps
         ctl.shaft_cmd_rad[chain.name] = self.shaft_start_rad
@@ -179,13 +194,21 @@ class JointMover:
             ctl.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
+    def _storable_wind_up_rad(self) -> float:
+        """The most the shaft can have been wound: its motor's torque limit (beyond it the motor gives,
+        and its angle shows it) and the joint's friction, over its stiffness, and the motor's tolerance."""
+        s = self.chain.shaft
+        return (s.torque_limit_nmm + s.friction_nmm) / s.torsional_stiffness_nmm_per_rad + s.position_tolerance_rad
+
     def _count_far_end(self) -> None:
         """From the moment its ring begins to let go until it meshes, the joint turns with the shaft's
         far end: whatever turns it (the motor, the shaft unwinding, a hand, a load) shows in the
         measured shaft angle and torque."""
         ctl, mv, chain = self.ctl, self.move, self.chain
-        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (self.far_end_rad()
-                                                                                - self.release_far_end_rad)
+        far_end_rad = self.far_end_rad()
+        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (far_end_rad - self.release_far_end_rad)
+        on_torque_rad = (self.release_far_end_rad - far_end_rad) + (ctl.shaft_angle(chain) - self.release_shaft_rad)
+        self.torque_reliance_rad = max(self.torque_reliance_rad, abs(on_torque_rad))
 
     def _dead_reckon(self) -> None:
         self._count_far_end()
@@ -209,12 +232,12 @@ class JointMover:
         joint). Within a quarter tooth a torque error cannot move the claim to another tooth."""
         ctl, mv, chain = self.ctl, self.move, self.chain
         quarter = 0.25 * chain.tooth_rad
-        wound_rad = (self.release_far_end_rad - self.far_end_rad()) + (ctl.shaft_angle(chain) - self.release_shaft_rad)
+        wound_rad = self.torque_reliance_rad  # the most, on any tick from the release to the mesh
         off_rad = ctl.estimate.off_tooth_rad(chain.name, mv.joint)
-        if abs(wound_rad) >= quarter:
-            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for "
-                      f"{math.degrees(abs(wound_rad)):.1f}° (the shaft's wind-up changed by "
-                      f"{abs(wound_rad) * chain.shaft.torsional_stiffness_nmm_per_rad:.0f} N·mm since its ring let go)", now_s)
+        if wound_rad >= quarter:
+            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for up to "
+                      f"{math.degrees(wound_rad):.1f}° (the shaft's wind-up changed by up to "
+                      f"{wound_rad * chain.shaft.torsional_stiffness_nmm_per_rad:.0f} N·mm since its ring let go)", now_s)
         elif off_rad >= quarter:
             ctl.doubt(chain.name, [mv.joint], f"its count was {math.degrees(off_rad):.1f}° off its tooth when its "
                       f"ring meshed (shaft torque {ctl.shaft_torque(chain):.0f} N·mm): the shaft's angle or torque "
