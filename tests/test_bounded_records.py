@@ -243,3 +243,17 @@ def test_the_soaks_load_mirror_follows_the_records_past_a_full_window(monkeypatc
         assert [ld.force_n for ld in session.sim.chains["bench"].loads] == [load.force_n] and mirror.deferred == 1
     finally:
         session.close()
+
+
+def test_a_journal_whose_writes_keep_failing_keeps_its_newest_errors_and_counts_the_rest(tmp_path):
+    from plc_ctrl.io.journal import JOURNAL_ERRORS_KEPT, JournalWriter
+
+    blocker = tmp_path / "not_a_directory"
+    blocker.write_text("")
+    writer = JournalWriter(blocker / "state")  # every write fails: its directory is a file
+    for seq in range(1, JOURNAL_ERRORS_KEPT + 51):
+        writer.put(seq, {"seq": seq})
+    writer.flush()
+    assert writer.writes == 0 and writer.durable_seq == 0
+    assert len(writer.errors) == JOURNAL_ERRORS_KEPT and writer.errors.dropped == 50
+    assert "not_a_directory" in writer.errors[-1]

@@ -22,7 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from plc_ctrl.control.recent import Recent
+
 JOURNAL_NAME = "journal.json"
+JOURNAL_ERRORS_KEPT = 100  # a disk that keeps failing is said by its newest errors and a count
 
 
 class JournalError(ValueError):
@@ -121,7 +124,7 @@ class JournalWriter:
     def __init__(self, state_dir: Path):
         self.state_dir = state_dir
         self.writes = 0
-        self.errors: list[str] = []
+        self.errors: Recent[str] = Recent(JOURNAL_ERRORS_KEPT)  # a disk that keeps failing: the newest, counted
         self.durable_seq = 0
         self._q: "queue.Queue[tuple[int, dict[str, Any]] | None]" = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="plc-journal", daemon=True)
