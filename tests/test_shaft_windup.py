@@ -68,7 +68,7 @@ def test_a_move_lands_on_its_planned_tooth_however_far_the_shaft_unwinds(tmp_pat
     assert_angles_equal(r["q_deg_estimated"], want)
     # 20° of it rests on the torque reading: more than a quarter tooth, so not claimed known
     assert r["uncertain_joints"] == [joint]
-    assert "rests on the shaft's torque reading for up to " in r["uncertain_reasons"][str(joint)]
+    assert "rests on the shaft's torque reading for " in r["uncertain_reasons"][str(joint)]
     assert checker.known_checks > 0
     # and the shaft is left with no more wind-up than the joint's friction takes
     assert abs(math.degrees(chain.twist_rad)) <= friction_lag_deg(cfg) + 0.5

@@ -60,7 +60,7 @@ class JointMover:
     release_joint_rad: float = 0.0  # the joint's estimate and the shaft's far end as the tendon began to let go
     release_far_end_rad: float = 0.0
     release_shaft_rad: float = 0.0
-    torque_reliance_rad: float = 0.0  # the most of the count that has rested on the torque reading
+    torque_reliance_rad: float = 0.0  # how much of the count rested on the torque reading, as last counted
     release_torque_nmm: float = 0.0
     torque_trusted: bool = True  # False once the reading claimed more unwinding than the shaft can hold
     turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
@@ -208,7 +208,7 @@ class JointMover:
         far_end_rad = self.far_end_rad()
         ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (far_end_rad - self.release_far_end_rad)
         on_torque_rad = (self.release_far_end_rad - far_end_rad) + (ctl.shaft_angle(chain) - self.release_shaft_rad)
-        self.torque_reliance_rad = max(self.torque_reliance_rad, abs(on_torque_rad))
+        self.torque_reliance_rad = abs(on_torque_rad)
 
     def _dead_reckon(self) -> None:
         self._count_far_end()
@@ -224,19 +224,24 @@ class JointMover:
                            f"turn ended)", now_s)
 
     def _check_count_on_tooth(self, now_s: float) -> None:
-        """The ring has meshed, so the joint sits on a tooth. Its count is doubted when it rests on
-        the torque reading for a quarter tooth or more (the shaft unwound or wound that much since
-        the ring let go: each N·mm of torque error is 1 / torsional_stiffness rad of angle error, and
-        a reading off by half a tooth's worth would claim the wrong tooth), or when it is a quarter
-        tooth or more off the tooth the ring meshed on (the shaft's readings do not describe the
-        joint). Within a quarter tooth a torque error cannot move the claim to another tooth."""
+        """The ring has meshed, so the joint sits on a tooth. Its count is doubted when, as last
+        counted, it rested on the torque reading for a quarter tooth or more (the shaft unwound or
+        wound that much since the ring let go: each N·mm of torque error is 1 / torsional_stiffness
+        rad of angle error), or when it is a quarter tooth or more off the tooth the ring meshed on
+        (the shaft's readings do not describe the joint).
+
+        With the turn never aimed on more unwinding than the shaft can hold (``_storable_wind_up_rad``),
+        a reading error that passes both checks lands the joint off its plan by at most twice that:
+        it cams back onto the planned tooth, or (beyond the capture window) onto a neighbour with the
+        count a quarter tooth or more off it. Only a shaft that holds 3/8 of a tooth or more (none of
+        the shipped robots: 4.3-9.7°) leaves a claim resting on the reading being right."""
         ctl, mv, chain = self.ctl, self.move, self.chain
         quarter = 0.25 * chain.tooth_rad
-        wound_rad = self.torque_reliance_rad  # the most, on any tick from the release to the mesh
+        wound_rad = self.torque_reliance_rad  # from the sample the count last used (not this tick's)
         off_rad = ctl.estimate.off_tooth_rad(chain.name, mv.joint)
         if wound_rad >= quarter:
-            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for up to "
-                      f"{math.degrees(wound_rad):.1f}° (the shaft's wind-up changed by up to "
+            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for "
+                      f"{math.degrees(wound_rad):.1f}° (the shaft's wind-up changed by "
                       f"{wound_rad * chain.shaft.torsional_stiffness_nmm_per_rad:.0f} N·mm since its ring let go)", now_s)
         elif off_rad >= quarter:
             ctl.doubt(chain.name, [mv.joint], f"its count was {math.degrees(off_rad):.1f}° off its tooth when its "
