@@ -57,11 +57,10 @@ class JointMover:
     shaft_start_rad: float = 0.0
     shaft_target_rad: float = 0.0
     joint_start_rad: float = 0.0
-    release_joint_rad: float = 0.0  # the joint's estimate and the shaft's far end as the tendon began to let go
-    release_far_end_rad: float = 0.0
+    release_joint_rad: float = 0.0  # the joint's estimate, the shaft's angle and torque as the tendon began to let go
     release_shaft_rad: float = 0.0
-    torque_reliance_rad: float = 0.0  # how much of the count rested on the torque reading, as last counted
     release_torque_nmm: float = 0.0
+    torque_reliance_rad: float = 0.0  # how much of the count rested on the torque reading, as last counted
     torque_trusted: bool = True  # False once the reading claimed more unwinding than the shaft can hold
     turned_shaft_rad: float | None = None  # the measured shaft angle when the turn ended
     done: bool = False
@@ -79,12 +78,13 @@ class JointMover:
         tipping is its reaction); otherwise a ring tipping while this joint is free is a fault."""
         return False
 
-    def far_end_rad(self) -> float:
-        """The shaft's far end (it turns with the free joint): the measured motor angle less its wind-up
-        (counted as at the release once the torque reading has been found wrong: the motor alone)."""
-        ctl, chain = self.ctl, self.chain
-        torque_nmm = ctl.shaft_torque(chain) if self.torque_trusted else self.release_torque_nmm
-        return ctl.shaft_angle(chain) - torque_nmm / chain.shaft.torsional_stiffness_nmm_per_rad
+    def wound_since_release_rad(self) -> float:
+        """How much the shaft's wind-up (measured torque / torsional stiffness) grew since the ring
+        began to let go; 0 once the torque reading has been found wrong (the motor alone counts)."""
+        if not self.torque_trusted:
+            return 0.0
+        chain = self.chain
+        return (self.ctl.shaft_torque(chain) - self.release_torque_nmm) / chain.shaft.torsional_stiffness_nmm_per_rad
 
     def blocked_by(self) -> str | None:
         """Why this move may not start now (another group of the chain does not hold), or None."""
@@ -134,9 +134,8 @@ class JointMover:
             self.released = True
             self.phase_start_s = now_s
             self.release_joint_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
-            self.release_torque_nmm = ctl.shaft_torque(chain)
-            self.release_far_end_rad = self.far_end_rad()
             self.release_shaft_rad = ctl.shaft_angle(chain)
+            self.release_torque_nmm = ctl.shaft_torque(chain)
             ctl.release_group(chain, group, now_s)
             ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
                       delta_teeth=mv.delta_teeth)
@@ -160,7 +159,7 @@ class JointMover:
         # to the planned tooth from where the joint is now (the shaft's wind-up may have turned it) —
         # unless the torque reading says it unwound more than the shaft can hold: then the reading
         # is wrong, and turning on it would drive the joint off its plan
-        unwound_rad = self.joint_start_rad - self.release_joint_rad - (self.shaft_start_rad - self.release_shaft_rad)
+        unwound_rad = -self.wound_since_release_rad()
         if abs(unwound_rad) > self._storable_wind_up_rad():
             ctl.doubt(chain.name, [mv.joint], f"the shaft's torque reading says it unwound {math.degrees(abs(unwound_rad)):.1f}° "
                       f"as the ring let go, more than the shaft can hold ({math.degrees(self._storable_wind_up_rad()):.1f}°)", now_s)
@@ -205,10 +204,10 @@ class JointMover:
         far end: whatever turns it (the motor, the shaft unwinding, a hand, a load) shows in the
         measured shaft angle and torque."""
         ctl, mv, chain = self.ctl, self.move, self.chain
-        far_end_rad = self.far_end_rad()
-        ctl.estimate.q_rad[chain.name][mv.joint - 1] = self.release_joint_rad + (far_end_rad - self.release_far_end_rad)
-        on_torque_rad = (self.release_far_end_rad - far_end_rad) + (ctl.shaft_angle(chain) - self.release_shaft_rad)
-        self.torque_reliance_rad = abs(on_torque_rad)
+        wound_rad = self.wound_since_release_rad()
+        ctl.estimate.q_rad[chain.name][mv.joint - 1] = (self.release_joint_rad + (ctl.shaft_angle(chain) - self.release_shaft_rad)
+                                                         - wound_rad)
+        self.torque_reliance_rad = abs(wound_rad)
 
     def _dead_reckon(self) -> None:
         self._count_far_end()
