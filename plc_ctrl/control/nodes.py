@@ -207,7 +207,7 @@ class NodeSupervisor:
         tension = mon.status.get("tension_n")
         if not mon.faults & Fault.OVER_TENSION or tension is None:
             return ""
-        limit = next(g.max_tension_n for c in self.cfg.chains for g in c.groups if g.node_id == mon.node_id)
+        limit = next(g.max_tension_n for g in self.cfg.groups if g.node_id == mon.node_id)
         return (f" (its tendon reads {tension:.1f} N, above its max_tension_n {limit:g} N: a held actuator "
                 f"cannot ease it; take the load off the robot, or slacken that tendon by hand, then clear)")
 
