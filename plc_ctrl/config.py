@@ -19,7 +19,7 @@ import numpy as np
 from firmware_protocol import NODE_HARD_LIMITS, TENDON_TRAVEL_MM, NodeKind, ParamId
 from plc_ctrl.busload import check_bus_budget
 from plc_ctrl.model.teeth import flank_slope
-from plc_ctrl.reader import ConfigError, Reader, describe, format_int, load_yaml, short_repr
+from plc_ctrl.reader import ConfigError, Reader, describe, format_int, load_yaml, parse_yaml_bytes, read_regular_file, short_repr
 from plc_ctrl.reader import fmt as _fmt
 
 _Reader = Reader  # the old private name, for code written against it
@@ -581,7 +581,14 @@ def _check_node_ids(r: Reader, chains: list[ChainConfig]) -> None:
 def load_config(path: str | Path, check_budget: bool = True) -> RobotConfig:
     """Read, validate and (unless told not to) check the bus budget: a config whose frames would
     take more than half the bitrate at its control rate is refused (plc busload explains why)."""
-    cfg = parse_config(load_yaml(path), str(path))
+    return load_config_with_text(path, check_budget)[0]
+
+
+def load_config_with_text(path: str | Path, check_budget: bool = True) -> tuple[RobotConfig, str]:
+    """``load_config``, and the text it was read from (what plcd's other processes parse, so all
+    of them run the same config even if the file changes meanwhile)."""
+    data = read_regular_file(path)
+    cfg = parse_config(parse_yaml_bytes(data, str(path)), str(path))
     if check_budget:
         check_bus_budget(cfg)
-    return cfg
+    return cfg, data.decode("utf-8")

@@ -21,7 +21,9 @@ bad value shortened and non-printable characters escaped.
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 import sys
 from pathlib import Path
 from typing import Any, Iterable, NoReturn
@@ -442,14 +444,43 @@ def parse_yaml(text: str, name: str = "<yaml>") -> Any:
             loader.dispose()
 
 
+def read_regular_file(path: str | Path, limit: int = MAX_BYTES) -> bytes:
+    """At most ``limit + 1`` bytes of a regular file. Anything else — a FIFO, a device, a socket, a
+    directory — is refused without waiting on it: opened non-blocking, checked with fstat."""
+    name = _short_file(str(path))
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as e:
+        raise ConfigError(f"{name}: cannot read: {e.strerror or e}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise ConfigError(f"{name}: not a regular file ({_file_kind(mode)}): only a file is read")
+        chunks, left = [], limit + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 16))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    except OSError as e:
+        raise ConfigError(f"{name}: cannot read: {e.strerror or e}") from None
+    finally:
+        os.close(fd)
+
+
+def _file_kind(mode: int) -> str:
+    for test, kind in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "not a file"
+
+
 def load_yaml(path: str | Path) -> Any:
     """Read one YAML file strictly (see the module doc); ConfigError naming the file if not."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_BYTES + 1)
-    except OSError as e:
-        raise ConfigError(f"{_short_file(str(path))}: cannot read: {e.strerror or e}") from None
-    return parse_yaml_bytes(data, str(path))
+    return parse_yaml_bytes(read_regular_file(path), str(path))
 
 
 def parse_yaml_bytes(data: bytes, name: str = "<yaml>") -> Any:

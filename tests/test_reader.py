@@ -100,11 +100,24 @@ def test_yaml_syntax_errors_are_one_line(tmp_path):
     assert error_of_text(tmp_path, "a: *nope\n").startswith("line 1, column 4: not valid YAML: found undefined alias")
 
 
-def test_missing_file_and_directory(tmp_path):
+def test_missing_file_and_what_is_not_a_regular_file(tmp_path):
+    """Only a regular file is read, and nothing else is waited on: a FIFO nobody writes to is
+    refused at once (it held plcd's dry-run lock for good)."""
+    import os
+
     with pytest.raises(ConfigError, match="nope.yaml: cannot read: No such file"):
         load_yaml(tmp_path / "nope.yaml")
-    with pytest.raises(ConfigError, match="cannot read: Is a directory"):
+    with pytest.raises(ConfigError, match=r"not a regular file \(a directory\): only a file is read"):
         load_yaml(tmp_path)
+    os.mkfifo(tmp_path / "fifo.yaml")
+    with pytest.raises(ConfigError, match=r"fifo.yaml: not a regular file \(a FIFO\): only a file is read"):
+        load_yaml(tmp_path / "fifo.yaml")
+    with pytest.raises(ConfigError, match=r"not a regular file \(a character device\)"):
+        load_yaml("/dev/zero")
+    big = tmp_path / "big.yaml"
+    big.write_bytes(b"#" * (2 << 20))
+    with pytest.raises(ConfigError, match="big.yaml"):
+        load_yaml(big)  # read no further than the cap
 
 
 # -- the Reader ------------------------------------------------------------------------------
