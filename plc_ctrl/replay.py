@@ -81,7 +81,8 @@ def replay(directory: Path) -> dict[str, Any]:
     s = rec.session
     cfg = parse_config(parse_yaml(s["config_yaml"], s["config_path"]), s["config_path"])
     c = Controller(cfg, estimate=decode_estimate(cfg, s["estimate"]),
-                   clear_node_faults_at_start=s["clear_node_faults_at_start"], journal_required=s["journal_required"])
+                   clear_node_faults_at_start=s["clear_node_faults_at_start"], journal_required=s["journal_required"],
+                   plan_in_tick=s.get("plan_in_tick", True))
     if s["journal_required"]:
         c.journal("session start")  # as Session does, before its first tick
     report: dict[str, Any] = {"recording": str(directory), "robot": cfg.name, "ticks": len(rec.ticks),

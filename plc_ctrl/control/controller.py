@@ -43,13 +43,20 @@ __all__ = ["Controller", "Goal", "MoveJoint", "Reconfigure", "Wait", "DeclaredLo
 # ticks). A shipped task has at most 11 goals and a test 48, so a one-shot run reports all of its
 # goals; the event log has every goal's end (goal_done, goal_failed, goal_refused, goals_aborted).
 GOAL_RECORDS_KEPT = 10_000
+# A gap between two ticks longer than HOST_STALL_PERIODS periods and a quarter of the node watchdog
+# is a host stall (the process was stopped, starved or paged out), said as an event; a fault within
+# HOST_STALL_BLAME_S after it names it.
+HOST_STALL_PERIODS = 5
+HOST_STALL_WATCHDOG_SHARE = 0.25
+HOST_STALL_BLAME_S = 1.0
 
 
 class Controller:
     def __init__(self, cfg: RobotConfig, q_rad: dict[str, list[float]] | None = None,
                  clear_node_faults_at_start: bool = False, *, estimate: Estimate | None = None,
-                 journal_required: bool = False):
+                 journal_required: bool = False, plan_in_tick: bool = True):
         self.cfg = cfg
+        self.plan_in_tick = plan_in_tick  # False: a goal's IK or search comes from the dry run, never a tick
         self.robot = RobotModel()
         make_robot_machine(self.robot)
         self.joints: dict[tuple[str, int], JointModel] = {}
@@ -108,6 +115,8 @@ class Controller:
                       "implausible_samples": 0}
         self._events: list[dict[str, Any]] = []
         self._now_s = 0.0
+        self._stall: tuple[float, float] | None = None  # the last host stall: (no tick from, to) s
+        self._stall_gap_s = max(HOST_STALL_PERIODS * cfg.period_s, HOST_STALL_WATCHDOG_SHARE * cfg.bus.node_watchdog_s)
 
     # -- inputs from the shell (between ticks) --------------------------------------------
     def submit(self, goals: list[Goal]) -> None:
@@ -182,6 +191,8 @@ class Controller:
 
     # -- the tick ----------------------------------------------------------------------------
     def step(self, now_s: float, frames_in: list[Frame]) -> list[Frame]:
+        if self.stats["ticks"] and now_s - self._now_s > self._stall_gap_s:
+            self._host_stalled(self._now_s, now_s)
         self._now_s = now_s
         self.stats["ticks"] += 1
         self.stats["frames_in"] += len(frames_in)
@@ -267,9 +278,24 @@ class Controller:
         return False
 
     # -- faults ------------------------------------------------------------------------------
+    def _host_stalled(self, from_s: float, to_s: float) -> None:
+        """No tick between ``from_s`` and ``to_s``: the host was stopped or starved, and the nodes'
+        watchdogs may have tripped meanwhile — a fault that follows is blamed on it."""
+        self._stall = (from_s, to_s)
+        self.event("host_stall", level="warning", no_tick_ms=round((to_s - from_s) * 1e3, 1), since_t=round(from_s, 6),
+                   node_watchdog_s=self.cfg.bus.node_watchdog_s)
+
+    def _after_stall(self, reason: str) -> str:
+        if self._stall is None or self._now_s - self._stall[1] > HOST_STALL_BLAME_S:
+            return reason
+        a, b = self._stall
+        return (f"{reason} — after a host stall: no control tick for {(b - a) * 1e3:.1f} ms (t={a:.3f}–{b:.3f} s; "
+                f"the nodes' watchdogs trip at {self.cfg.bus.node_watchdog_s * 1e3:g} ms)")
+
     def fault(self, reason: str) -> None:
         if self.top_state == "FAULT":
             return
+        reason = self._after_stall(reason)
         self.fault_reason = reason
         prev = self.state
         self.robot.fault()  # type: ignore[attr-defined]

@@ -94,6 +94,27 @@ def plan_reach(chain: ChainConfig, q_now_rad, target_mm, *, tolerance_mm: float 
                      tuple(float(x) for x in tip), float(r.error_mm), float(tol), r.method, int(r.solutions))
 
 
+def reach_key(chain: ChainConfig, teeth, direction) -> tuple:
+    """What a reach's plan depends on besides the goal: the chain's teeth and the load direction."""
+    return (tuple(int(t) % chain.teeth for t in teeth), None if direction is None else tuple(float(x) for x in direction))
+
+
+def prepared_reach(chain: ChainConfig, goal, teeth, direction, plan_in_tick: bool) -> ReachPlan:
+    """The reach's plan: the dry run's, when the chain is where it was planned from; else planned
+    now where that is allowed (``plan_in_tick``: lockstep), else PlanError — the IK (a workspace
+    to build, a meet-in-the-middle search) would make the tick late."""
+    key = reach_key(chain, teeth, direction)
+    if goal.planned is not None and goal.planned[0] == key:
+        return goal.planned[1]
+    if not plan_in_tick:
+        planned = "no plan" if goal.planned is None else f"a plan from teeth {list(goal.planned[0][0])}"
+        raise PlanError(f"chain {chain.name!r}: the reach has {planned}, and the chain is at teeth {list(key[0])}: "
+                        f"its IK is not run in a control tick (it would make the tick late): submit the reach again")
+    q_now = np.asarray(teeth, float) * chain.tooth_rad
+    return plan_reach(chain, q_now, goal.target_mm, tolerance_mm=goal.tolerance_mm, cost=goal.cost,
+                      method=goal.method, direction=direction)
+
+
 def _default_tolerance_mm(ws: Workspace | None) -> float:
     if ws is not None and (ws.known_resolution_mm is not None or ws.unique_positions <= RESOLUTION_AT_HAND_POINTS):
         return float(ws.resolution_mm())

@@ -74,7 +74,7 @@ def _parse_task(data: Any, cfg: RobotConfig, path: str, start: Estimate | None) 
             plan.append(dry.step(kind, goal))
         except PlanError as e:
             raise TaskError(f"{path}: steps[{i}].{kind}: {e}") from None
-        goals.append(goal)
+        goals.append(dry.prepared(goal))
     r.finish()
     return Task(path, name, tuple(goals), sum(len(p.moves) for p in plan), tuple(plan))
 

@@ -10,7 +10,7 @@ refuse, the dry run refuses, naming the step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +36,8 @@ from plc_ctrl.control.goals.screw import drive_limit_nmm, screw_problem
 from plc_ctrl.control.goals.stiffness import StiffnessError, change_duration_s, check_after, resolve_targets
 from plc_ctrl.control.overload import choose_order
 from plc_ctrl.control.planner import JointMove, PlanError, moves_hold_problem, plan_reconfiguration
-from plc_ctrl.control.reach import plan_reach
+from plc_ctrl.control.goals.estimate_goals import locate_key, search_locate
+from plc_ctrl.control.reach import plan_reach, reach_key
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,15 @@ class DryRun:
         self.located: set[str] = set()  # chains a locate step may have made known (known only at run time)
         self.tension: dict[str, float | str] = {g.name: g.locked_tension_n for g in cfg.groups}
         self.load: dict[str, DeclaredLoad] = {}
+        self._computed: dict[int, dict[str, Any]] = {}  # id(goal) → what the dry run computed for it
+
+    def prepared(self, goal: Any) -> Any:
+        """The goal with what the dry run computed for it attached (a reach's IK, a locate's
+        search), so the robot need not compute it in a tick."""
+        if isinstance(goal, OnChains):
+            return replace(goal, goals=tuple(self.prepared(g) for g in goal.goals))
+        extra = self._computed.pop(id(goal), None)
+        return goal if extra is None else replace(goal, **extra)
 
     # -- the state each step sees ------------------------------------------------------------
     def _q_rad(self, chain: str) -> np.ndarray:
@@ -142,6 +152,10 @@ class DryRun:
                 if self.tension[g.name] == SLACK:
                     raise PlanError(f"chain {chain.name!r} joint {j} is not locked (group {g.name!r} is slack): a "
                                     f"compliant joint is on no tooth to find")
+            if goal.chain not in self.located:  # (after a locate, what is known is known only at run time)
+                known = np.array([np.nan if j in self.doubt[goal.chain] else q
+                                  for j, q in enumerate(self._q_rad(goal.chain), start=1)])
+                self._computed[id(goal)] = {"located": (locate_key(chain, known), search_locate(chain, goal, known))}
             self.located.add(goal.chain)
             return StepPlan(goal.where, kind, goal.chain)
         assert isinstance(goal, Wait)
@@ -186,8 +200,10 @@ class DryRun:
                 target[goal.joint - 1] = int(round(goal.q_rad / chain.tooth_rad)) % chain.teeth
             elif isinstance(goal, Reach):
                 load = self.load.get(chain.name)
+                direction = None if load is None else load.force_n
                 reach = plan_reach(chain, self._q_rad(chain.name), goal.target_mm, tolerance_mm=goal.tolerance_mm,
-                                   cost=goal.cost, method=goal.method, direction=None if load is None else load.force_n)
+                                   cost=goal.cost, method=goal.method, direction=direction)
+                self._computed[id(goal)] = {"planned": (reach_key(chain, teeth, direction), reach)}
                 target = [int(round(q / chain.tooth_rad)) % chain.teeth for q in reach.q_rad]
             else:
                 target = [int(round(q / chain.tooth_rad)) % chain.teeth for q in goal.q_rad]

@@ -14,8 +14,37 @@ import math
 
 import numpy as np
 
+from ..planner import PlanError
 from .base import Executor
 from .kinds import Locate, SetEstimate
+
+
+def locate_key(chain, known_rad) -> tuple:
+    """What a locate's search depends on besides the goal: which joints are known, at which tooth."""
+    return tuple(None if math.isnan(q) else int(round(q / chain.tooth_rad)) % chain.teeth for q in known_rad)
+
+
+def search_locate(chain, goal: Locate, known_rad: np.ndarray):
+    """Every tooth configuration within the goal's tolerance of its tip that agrees with the known
+    joints (``known_rad``: NaN where unknown): ``model.locate``'s search, in the chain's frame."""
+    from plc_ctrl.model.locate import locate_configurations
+
+    geometry = chain.geometry()  # the tip is measured in the robot frame
+    return locate_configurations(geometry, geometry.to_chain_mm(np.asarray(goal.tip_mm, float)), goal.tolerance_mm,
+                                 known_rad)
+
+
+def prepared_locate(chain, goal: Locate, known_rad: np.ndarray, plan_in_tick: bool):
+    """The dry run's search when the estimate is the one it searched from; else searched now where
+    that is allowed (lockstep), else PlanError: the search is not run in a control tick."""
+    key = locate_key(chain, known_rad)
+    if goal.located is not None and goal.located[0] == key:
+        return goal.located[1]
+    if not plan_in_tick:
+        raise PlanError(f"chain {chain.name!r}: the known joints are not those the dry run searched from "
+                        f"(teeth {['?' if k is None else k for k in key]}): the search is not run in a control tick "
+                        f"(it would make the tick late): submit the locate again")
+    return search_locate(chain, goal, known_rad)
 
 
 class SetEstimateExecutor(Executor):
@@ -46,8 +75,6 @@ class LocateExecutor(Executor):
     state = "LOCATE"
 
     def start(self, now_s: float) -> None:
-        from plc_ctrl.model.locate import locate_configurations
-
         ctl, g = self.ctl, self.goal
         assert isinstance(g, Locate)
         chain = ctl.cfg.chain(g.chain)
@@ -61,8 +88,11 @@ class LocateExecutor(Executor):
                 self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
                             f"{'is slack' if drv.slack else 'is moving'}): a compliant joint is on no tooth to find")
                 return
-        geometry = ctl.geometry(chain)  # the tip is measured in the robot frame
-        res = locate_configurations(geometry, geometry.to_chain_mm(np.asarray(g.tip_mm, float)), g.tolerance_mm, known)
+        try:
+            res = prepared_locate(chain, g, known, ctl.plan_in_tick)
+        except PlanError as e:
+            self.refuse(str(e))
+            return
         self.matches = int(res.count)
         listed = [[round(math.degrees(x) % 360.0, 6) for x in q] for q in res.q_rad]
         ctl.event("locate", where=g.where, chain=chain.name, tip_mm=list(g.tip_mm), tolerance_mm=g.tolerance_mm,

@@ -8,13 +8,16 @@ declared before stays in effect).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Union
+from dataclasses import dataclass, field
+from typing import Any, Union
 
 
 class _KeepLoad:
     def __repr__(self) -> str:
         return "KEEP_LOAD"
+
+    def __reduce__(self) -> str:
+        return "KEEP_LOAD"  # one sentinel across processes: a goal's load is compared with ``is``
 
 
 KEEP_LOAD = _KeepLoad()
@@ -76,6 +79,9 @@ class Reach:
     method: str = "auto"  # auto | kdtree | mitm
     where: str = ""
     load: LoadChange = KEEP_LOAD
+    # the dry run's IK: (reach_key of the chain it planned from, ReachPlan); the executor takes it
+    # when the chain is there, so the tick never runs the IK
+    planned: Any = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -161,6 +167,8 @@ class Locate:
     tolerance_mm: float = 1.0
     where: str = ""
     load: LoadChange = KEEP_LOAD
+    # the dry run's search: (locate_key of the estimate it searched from, LocateResult)
+    located: Any = field(default=None, compare=False, repr=False)
 
 
 Goal = Union[Reconfigure, MoveJoint, RotateJoint, Reach, Screw, OnChains, Wait, SetStiffness, SetEstimate, Locate]

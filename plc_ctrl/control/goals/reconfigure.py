@@ -31,7 +31,7 @@ from plc_ctrl.config import ChainConfig
 from ..moves import JointMover
 from ..overload import choose_order
 from ..planner import JointMove, PlanError, angle_to_tooth, plan_reconfiguration
-from ..reach import ReachPlan, plan_reach
+from ..reach import ReachPlan, prepared_reach
 from .base import Executor
 from .kinds import MoveJoint, OnChains, Reach, Reconfigure, RotateJoint, goal_kind
 
@@ -186,8 +186,8 @@ class ReachExecutor(ReconfigureExecutor):
         if why:
             raise PlanError(f"chain {chain.name!r}: {why}: a Cartesian target needs every joint's angle")
         load = ctl.declared_load.get(chain.name)
-        plan = plan_reach(chain, est.q_rad[chain.name], goal.target_mm, tolerance_mm=goal.tolerance_mm,
-                          cost=goal.cost, method=goal.method, direction=None if load is None else load.force_n)
+        plan = prepared_reach(chain, goal, est.teeth(chain.name), None if load is None else load.force_n,
+                              ctl.plan_in_tick)
         target = [angle_to_tooth(q, chain.teeth) for q in plan.q_rad]
         moves = plan_reconfiguration(chain, est.teeth(chain.name), target)
         return moves, {"target_deg": [round(math.degrees(t * chain.tooth_rad), 6) for t in target],
