@@ -1,12 +1,23 @@
-"""plcd's API: JSON lines on a Unix socket, served in the daemon's asyncio loop beside the tick.
+"""plcd's API: JSON lines on a Unix socket, served by the service process.
 
 One request object a line, ``{"id": …, "op": …, …}``; one reply a line, ``{"id": …, "ok": true,
 "result": …}`` or ``{"id": …, "ok": false, "error": "one line", "code": …}``. Subscriptions
 stream ``{"stream": "event" | "telemetry", …}`` lines on the same connection until it closes.
 
-Every request is handled between ticks (the loop runs one thing at a time); a dry run, the one
-costly step, runs on a worker thread from a copy of the estimate. Nothing here waits on a client:
-a client whose unsent lines pass ``max_buffer_bytes`` is dropped.
+The server runs in the service process, beside the control process that ticks (``shell/``): it
+reaches the robot only through its ``link`` (the newest status snapshot, and commands the control
+process answers between ticks), and a dry run goes to a worker process with a time limit. So no
+client, and no number of them, can make a tick late; what remains is fairness among clients:
+
+- at most ``requests_per_turn`` requests of one connection are served before the others get a
+  turn (a thousand pipelined requests do not hold the loop);
+- a ``wait`` is answered when its submission ends (the control process says so), not by polling,
+  and a connection may have at most ``max_waits`` pending;
+- a connection that sends nothing for ``idle_timeout_s`` (with no subscription and no pending
+  wait) is closed; at most ``max_clients`` connections (beyond: ``refused``). ``estop``, ``stop``
+  and ``status`` also have a way in no client can take: the control process's own datagram socket
+  (``shell/controlsock.py``), which ``plc`` uses for them.
+- a task file (``submit`` with ``path``) is read only if it is a regular file, by the worker.
 
 Who may talk: the socket is mode 0600 in a directory only plcd's user can enter, and a peer of
 another uid (SO_PEERCRED) is refused.
@@ -15,7 +26,6 @@ another uid (SO_PEERCRED) is refused.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import os
 import socket
@@ -25,36 +35,29 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from firmware_protocol import PROTOCOL_VERSION, dbc_hash
 from plc_ctrl import __version__
 from plc_ctrl.config import ConfigError
-from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.jsonout import dumps_compact
-from plc_ctrl.live import node_health, telemetry
-from plc_ctrl.reader import Reader, load_yaml, one_line
+from plc_ctrl.reader import Reader, one_line
+from plc_ctrl.shell.controlsock import control_socket_path
+from plc_ctrl.shell.replies import ApiError
 
 API_VERSION = 1
 MAX_LINE_BYTES = 64 * 1024
 MAX_CLIENTS = 16
 MAX_BUFFER_BYTES = 1 << 20  # a client's unsent lines beyond this: it is too slow, dropped
 MAX_SUN_PATH = 107  # bytes of a Unix socket path (sun_path less its NUL)
-RECENT_GOALS = 20  # goal records in a status
-KEPT_SUBMISSIONS = 1000  # submissions a wait may name (older ended ones are forgotten)
-LOOP_WINDOW = 1250  # ticks the status's loop timing covers (5 s at 250 Hz)
-LOOP_REPORT_EVERY_S = 0.25  # its percentiles are recomputed at most this often
+REQUESTS_PER_TURN = 8  # served on one connection before the other connections get a turn
+MAX_WAITS = 64  # pending waits on one connection
+IDLE_TIMEOUT_S = 60.0  # a connection silent this long (no subscription, no wait) is closed
+COMMAND_TIMEOUT_S = 10.0  # the control process answers between two ticks; this is for one that is gone
+SOCKET_CHECK_S = 1.0  # how often the socket file is checked (re-created if it vanished)
 LEVELS = ("debug", "info", "warning", "error")
 OPS = ("status", "submit", "wait", "stop", "clear", "estop", "set_estimate", "locate", "subscribe", "version")
 SOCKET_NAME = "plcd.sock"
 
-
-class ApiError(Exception):
-    """A request refused: one line, and a code (``bad_request``, ``busy``, ``state``)."""
-
-    def __init__(self, message: str, code: str = "bad_request"):
-        super().__init__(one_line(message))
-        self.code = code
+__all__ = ["ApiServer", "ApiError", "parse_request", "socket_problem", "default_socket", "OPS"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -77,6 +80,9 @@ def socket_problem(path: Path) -> str | None:
     if st.st_mode & 0o077:
         return (f"--socket {path}: others can enter its directory {directory} (mode {stat.S_IMODE(st.st_mode):04o}): "
                 f"chmod 700 {directory}, or give --socket in a directory only you can enter")
+    control = control_socket_path(path)
+    if len(os.fsencode(str(control))) > MAX_SUN_PATH:
+        return f"--socket {path}: its control socket {control.name} would be longer than {MAX_SUN_PATH} bytes: use a shorter path"
     if path.exists() or path.is_symlink():
         if not stat.S_ISSOCK(os.lstat(path).st_mode):
             return f"--socket {path}: exists and is not a socket"
@@ -171,111 +177,6 @@ class _Lines:
             self.buf += chunk
 
 
-# ---------------------------------------------------------------------------------------------
-# goals submitted through the API
-
-
-class GoalBook:
-    """Which goals came in which submission, and how each ended (the controller's goal records).
-    A submission's goals are named ``#N steps[i]`` so their records can be told apart.
-
-    A daemon runs for weeks: the book keeps the newest ``KEPT_SUBMISSIONS`` submissions (older
-    ended ones are forgotten, and counted; the event log has every goal's end). It reads the
-    controller's window of goal records at every submission, status and wait: submissions run one
-    at a time, so a submission's records are read before the window can drop them. A record
-    dropped unread all the same (a queue longer than the window, aborted at once) is counted
-    (``unread``), and its goal is reported ``unknown``."""
-
-    def __init__(self, controller: Any):
-        self.c = controller
-        self.submissions: dict[int, list[str]] = {}
-        self.ended: dict[str, dict[str, Any]] = {}
-        self._wheres: set[str] = set()  # the goals of the submissions kept
-        self._seen = 0
-        self._next = 1
-        self.forgotten = 0
-        self.unread = 0
-        self._unsettled = False  # records were dropped unread: their goals are to be marked unknown
-        self._first = 0 if controller.goals else 1  # the first submission's number
-        self.version = 0  # changes with every submission (a status built before it is stale)
-        if controller.goals:  # a --run task queued before the API started
-            self._keep(0, [g.where for g in controller.goals])
-
-    def add(self, goals: list[Any]) -> tuple[int, list[Any]]:
-        self._update()
-        n, self._next = self._next, self._next + 1
-        self.version += 1
-        named = [dataclasses.replace(g, where=f"#{n} {g.where}") for g in goals]
-        self._keep(n, [g.where for g in named])
-        self._forget_old()
-        return n, named
-
-    def _keep(self, n: int, wheres: list[str]) -> None:
-        self.submissions[n] = wheres
-        self._wheres.update(wheres)
-
-    def _forget_old(self) -> None:
-        """The oldest ended submissions beyond ``KEPT_SUBMISSIONS`` go, with their records."""
-        while len(self.submissions) > KEPT_SUBMISSIONS:
-            n = next(iter(self.submissions))
-            if any(w not in self.ended for w in self.submissions[n]):
-                return  # still running (submissions run in order)
-            for w in self.submissions.pop(n):
-                del self.ended[w]
-                self._wheres.discard(w)
-            self.forgotten += 1
-
-    def _update(self) -> None:
-        records, lost = self.c.goal_records.since(self._seen)
-        self.unread += lost
-        self._unsettled = self._unsettled or lost > 0
-        for r in records:
-            if r["where"] in self._wheres:
-                self.ended[r["where"]] = r
-        self._seen = self.c.goal_records.total
-        if self._unsettled and not self.c.busy:  # nothing queued or running: what has not ended, ended unread
-            for w in self._wheres:
-                self.ended.setdefault(w, {"where": w, "outcome": "unknown", "error":
-                                          "its record left the controller's window unread (the event log has it)"})
-            self._unsettled = False
-
-    def why_unknown(self, n: int) -> str:
-        """Why ``wait n`` names no submission it can answer for."""
-        if self._first <= n < self._next:
-            return (f"submission {n} is forgotten: plcd keeps the newest {KEPT_SUBMISSIONS} "
-                    f"(the event log has its goals)")
-        ns = list(self.submissions)
-        known = ", ".join(map(str, ns)) if len(ns) <= 10 else f"{ns[0]} … {ns[-1]}"
-        return f"no submission {n} (known: {known or 'none'})"
-
-    def outcome(self, n: int) -> dict[str, Any] | None:
-        """None while a goal of submission ``n`` is queued or running; else its records."""
-        self._update()
-        wheres = self.submissions[n]
-        if any(w not in self.ended for w in wheres):
-            return None
-        records = [self.ended[w] for w in wheres]
-        return {"submission": n, "ok": all(r["outcome"] == "done" for r in records), "goals": records}
-
-    def report(self) -> dict[str, Any]:
-        self._update()
-        c = self.c
-        queued = [g.where for g in c.goals]
-        waiting = set(queued)
-        running = None
-        if c.busy:
-            running = next((w for ws in reversed(self.submissions.values()) for w in ws  # the newest runs
-                            if w not in self.ended and w not in waiting), None)
-        return {"queued": queued, "running": running, "done": c.goals_done, "failed": c.goals_failed,
-                "aborted": c.goals_aborted, "recent": c.goal_records[-RECENT_GOALS:],
-                "records": {"kept": len(c.goal_records), "dropped": c.goal_records.dropped,
-                            "unread": self.unread, "submissions_forgotten": self.forgotten}}
-
-
-# ---------------------------------------------------------------------------------------------
-# the server
-
-
 class _Client:
     def __init__(self, writer: asyncio.StreamWriter, max_buffer: int, on_drop: Callable[["_Client"], None]):
         self.writer = writer
@@ -283,7 +184,9 @@ class _Client:
         self.on_drop = on_drop
         self.closed = False
         self.events_level: int | None = None  # subscribed to events at this level and above
-        self.telemetry: asyncio.Task | None = None
+        self.telemetry_hz = 0.0
+        self.telemetry_due_s = 0.0
+        self.waits: set[asyncio.Task] = set()
 
     def send(self, obj: dict[str, Any]) -> None:
         self.send_text(_dumps(obj) + "\n")
@@ -304,47 +207,59 @@ class _Client:
         if self.closed:
             return
         self.closed = True
-        if self.telemetry is not None:
-            self.telemetry.cancel()
+        self.telemetry_hz = 0.0
         if abort:
             self.writer.transport.abort()
         else:
             self.writer.close()
 
 
+
+
 _dumps = dumps_compact
 
 
 class ApiServer:
-    """Serves the API for ``session`` at ``path``. ``timing`` (the loop's LoopTiming: period_s,
-    recent_s(part, n), ticks, overruns, skipped_ticks) feeds the status's loop figures."""
+    """Serves the API at ``path`` for the robot behind ``link``: ``link.snapshot`` (the newest
+    status from the control process, or None before the first), ``link.snapshot_version``,
+    ``await link.command(op, **args)`` (the control process's reply dict), ``link.dry_run(request,
+    task_name)`` (a DryRunner's ``run``), ``link.set_telemetry_hz(hz)``, ``link.log(event, **fields)``,
+    and ``link.info`` (robot, config, pids, control rate). The service process feeds it the
+    control process's events (``on_events``), telemetry (``on_sample``) and the submissions that
+    ended (``on_outcomes``)."""
 
-    def __init__(self, session: Any, path: Path, timing: Any = None, *, allowed_uid: int | None = None,
-                 max_clients: int = MAX_CLIENTS, max_buffer_bytes: int = MAX_BUFFER_BYTES,
-                 max_line_bytes: int = MAX_LINE_BYTES):
-        self.session = session
-        self.c = session.controller
+    def __init__(self, link: Any, path: Path, *, allowed_uid: int | None = None, max_clients: int = MAX_CLIENTS,
+                 max_buffer_bytes: int = MAX_BUFFER_BYTES, max_line_bytes: int = MAX_LINE_BYTES,
+                 requests_per_turn: int = REQUESTS_PER_TURN, max_waits: int = MAX_WAITS,
+                 idle_timeout_s: float = IDLE_TIMEOUT_S):
+        self.link = link
         self.path = Path(path)
-        self.timing = timing
         self.allowed_uid = os.getuid() if allowed_uid is None else allowed_uid
         self.max_clients = max_clients
         self.max_buffer_bytes = max_buffer_bytes
         self.max_line_bytes = max_line_bytes
-        self.book = GoalBook(self.c)
+        self.requests_per_turn = requests_per_turn
+        self.max_waits = max_waits
+        self.idle_timeout_s = idle_timeout_s
         self.clients: set[_Client] = set()
         self.dropped = 0
         self.refused = 0
+        self.idle_closed = 0
+        self.recreated = 0
         self._server: asyncio.AbstractServer | None = None
         self._inode: int | None = None
-        self._submitting = asyncio.Lock()
-        self._pending_events: list[dict[str, Any]] = []
-        self._flush_scheduled = False
-        self._cache: dict[str, tuple[Any, Any]] = {}
-        self._waits: set[asyncio.Task] = set()
+        self._waiters: dict[int, list[asyncio.Future]] = {}
         self._handlers: set[asyncio.Task] = set()
+        self._status: tuple[Any, str] | None = None
+        self._watch: asyncio.Task | None = None
 
     # -- life ------------------------------------------------------------------------------
     async def start(self) -> None:
+        await self._listen()
+        self._watch = asyncio.get_running_loop().create_task(self._watch_socket())
+        self.link.log("api_listening", path=str(self.path))
+
+    async def _listen(self) -> None:
         old = os.umask(0o177)  # the socket is born 0600
         try:
             self._server = await asyncio.start_unix_server(self._serve, path=str(self.path))
@@ -352,49 +267,67 @@ class ApiServer:
             os.umask(old)
         os.chmod(self.path, 0o600)
         self._inode = os.stat(self.path).st_ino
-        if self.session.log is not None:
-            self.session.log.listeners.append(self._on_event)
-        self._log("api_listening", path=str(self.path))
 
-    async def close(self) -> None:
-        if self.session.log is not None and self._on_event in self.session.log.listeners:
-            self.session.log.listeners.remove(self._on_event)
+    async def _watch_socket(self) -> None:
+        """A socket file removed (by hand, by a cleaner of /tmp) leaves plcd with no API: it is made
+        again, and said; one replaced by another file is left alone, and said."""
+        lost_said = False
+        while True:
+            await asyncio.sleep(SOCKET_CHECK_S)
+            try:
+                if os.stat(self.path).st_ino == self._inode:
+                    continue
+                if not lost_said:
+                    lost_said = True
+                    self.link.log("api_socket_lost", level="error", path=str(self.path),
+                                  why="another file is at its path: not touched; the API is unreachable there")
+                continue
+            except FileNotFoundError:
+                pass
+            old = self._server
+            await self._listen()
+            if old is not None:
+                old.close()  # (its connections go on)
+            self.recreated += 1
+            lost_said = False
+            self.link.log("api_socket_recreated", level="warning", path=str(self.path))
+
+    async def close(self, why: str = "plcd stopped") -> None:
+        if self._watch is not None:
+            self._watch.cancel()
         if self._server is not None:
             self._server.close()
-        for task in list(self._waits):  # a waiting client hears how its goals ended, or did not
-            task.cancel()
-        self._flush_events()
+        for futures in self._waiters.values():  # a waiting client hears its goals did not end
+            for f in futures:
+                if not f.done():
+                    f.set_exception(ApiError(why, "state"))
+        await asyncio.sleep(0)
         for client in list(self.clients):
             client.close()
         if self._handlers:  # each sees its connection end, and returns
             await asyncio.wait(list(self._handlers), timeout=1.0)
-        if self._server is not None:
-            await self._server.wait_closed()
         try:
             if self._inode is not None and os.stat(self.path).st_ino == self._inode:
                 os.unlink(self.path)
         except OSError:
             pass
 
-    def _log(self, event: str, level: str = "info", **fields: Any) -> None:
-        self.session._log({"t": round(self.session.now_s, 6), "event": event, "level": level, **fields})
-
     # -- one connection ----------------------------------------------------------------------
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         client = _Client(writer, self.max_buffer_bytes, self._dropped)
-        sock = writer.get_extra_info("socket")
-        uid = peer_uid(sock)
+        uid = peer_uid(writer.get_extra_info("socket"))
         if uid != self.allowed_uid:
             self.refused += 1
-            self._log("api_peer_refused", level="warning", uid=uid)
+            self.link.log("api_peer_refused", level="warning", uid=uid)
             client.send({"id": None, "ok": False, "code": "refused",
                          "error": f"peer uid {uid} is not plcd's ({self.allowed_uid}): refused"})
             client.close()
             return
         if len(self.clients) >= self.max_clients:
             self.refused += 1
-            client.send({"id": None, "ok": False, "code": "busy",
-                         "error": f"too many clients ({self.max_clients}): try again later"})
+            client.send({"id": None, "ok": False, "code": "refused",
+                         "error": f"too many clients ({self.max_clients}): try again later (plc estop, stop and "
+                                  f"status also go through the control socket, which no client can take)"})
             client.close()
             return
         self.clients.add(client)
@@ -402,9 +335,17 @@ class ApiServer:
         if me is not None:
             self._handlers.add(me)
         lines = _Lines(reader, self.max_line_bytes)
+        served = 0
         try:
             while not client.closed:
-                line = await lines.next()
+                idle = client.events_level is None and not client.telemetry_hz and not client.waits
+                try:
+                    line = await asyncio.wait_for(lines.next(), self.idle_timeout_s if idle else None)
+                except asyncio.TimeoutError:
+                    self.idle_closed += 1
+                    client.send({"id": None, "ok": False, "code": "refused",
+                                 "error": f"idle for {self.idle_timeout_s:g} s: connection closed"})
+                    break
                 if line is None:
                     break
                 if line is _Lines.TOO_LONG:
@@ -414,18 +355,25 @@ class ApiServer:
                 if not line.strip():
                     continue
                 await self._request(client, line)
+                served += 1
+                if served % self.requests_per_turn == 0:
+                    await asyncio.sleep(0)  # the other connections' turn
         except (ConnectionError, OSError):
             pass
         finally:
             self.clients.discard(client)
             self._handlers.discard(me)
+            for task in list(client.waits):
+                task.cancel()
             client.close()
+            self._telemetry_changed()
 
     def _dropped(self, client: _Client) -> None:
         self.dropped += 1
         self.clients.discard(client)
-        self._log("api_client_dropped", level="warning", why="too slow: unsent lines over "
-                  f"{self.max_buffer_bytes} bytes")
+        self.link.log("api_client_dropped", level="warning",
+                      why=f"too slow: unsent lines over {self.max_buffer_bytes} bytes")
+        self._telemetry_changed()
 
     async def _request(self, client: _Client, line: bytes) -> None:
         rid: Any = None
@@ -440,12 +388,11 @@ class ApiServer:
             if op == "wait":
                 self._start_wait(client, rid, r)
                 return
-            if op == "status":  # the one op clients poll: its text is built once a tick
+            if op == "status":  # the one op clients poll: its text is built once a snapshot
                 r.finish()
                 client.send_text(f'{{"id":{json.dumps(rid)},"ok":true,"result":{self._status_text()}}}\n')
                 return
-            handler = getattr(self, f"_op_{op}")
-            result = handler(client, r)
+            result = getattr(self, f"_op_{op}")(client, r)
             if asyncio.iscoroutine(result):
                 result = await result
             client.send({"id": rid, "ok": True, "result": result})
@@ -453,87 +400,62 @@ class ApiServer:
             client.send({"id": rid, "ok": False, "code": e.code, "error": str(e)})
         except ConfigError as e:
             client.send({"id": rid, "ok": False, "code": "bad_request", "error": str(e)})
-        except Exception as e:  # a bug here must not take the daemon down
-            self._log("api_internal_error", level="error", error=f"{type(e).__name__}: {e}")
-            client.send({"id": rid, "ok": False, "code": "internal", "error": one_line(f"internal error: {type(e).__name__}: {e}")})
+        except Exception as e:  # a bug here must not take the service down
+            self.link.log("api_internal_error", level="error", error=f"{type(e).__name__}: {e}")
+            client.send({"id": rid, "ok": False, "code": "internal",
+                         "error": one_line(f"internal error: {type(e).__name__}: {e}")})
+
+    async def _command(self, op: str, **args: Any) -> Any:
+        reply = await self.link.command(op, **args)
+        if not reply["ok"]:
+            raise ApiError(reply["error"], reply.get("code", "internal"))
+        return reply["result"]
 
     # -- ops ---------------------------------------------------------------------------------
     def _op_version(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()
+        info = self.link.info
         return {"plcd": __version__, "api": API_VERSION, "protocol": ".".join(map(str, PROTOCOL_VERSION)),
-                "dbc_hash": dbc_hash(), "robot": self.session.cfg.name, "config": str(self.session.cfg.path),
-                "pid": os.getpid()}
+                "dbc_hash": dbc_hash(), "robot": info["robot"], "config": info["config_path"],
+                "pid": info["control_pid"], "service_pid": os.getpid(),
+                "control_socket": str(control_socket_path(self.path))}
+
+    def _snapshot(self) -> dict[str, Any]:
+        snap = self.link.snapshot
+        if snap is None:
+            raise ApiError("plcd is starting: no status yet (ask again in a moment)", "state")
+        return snap
 
     def _status_text(self) -> str:
-        key = (self.c.stats["ticks"], self.book.version, len(self.clients), self.dropped, self.refused)
-        hit = self._cache.get("status")
-        if hit is None or hit[0] != key:
-            hit = (key, _dumps(self.status()))
-            self._cache["status"] = hit
-        return hit[1]
+        key = (self.link.snapshot_version, len(self.clients), self.dropped, self.refused, self.idle_closed)
+        if self._status is None or self._status[0] != key:
+            self._status = (key, _dumps(self.status()))
+        return self._status[1]
 
     def status(self) -> dict[str, Any]:
-        s, c = self.session, self.c
-        out = dict(self._per_tick("state", lambda: {**s.state_fields(), "nodes": node_health(s)}))
-        out.update({"t": round(s.now_s, 6), "ticks": c.stats["ticks"], "busy": c.busy, "goals": self.book.report(),
-                    "loop": self._loop_report(),
-                    "api": {"clients": len(self.clients), "dropped": self.dropped, "refused": self.refused}})
+        out = {k: v for k, v in self._snapshot().items() if k not in ("estimate", "estimate_key", "refuse_submit")}
+        out["api"] = {"clients": len(self.clients), "dropped": self.dropped, "refused": self.refused,
+                      "idle_closed": self.idle_closed}
         return out
 
-    def _per_tick(self, key: str, build: Callable[[], Any]) -> Any:
-        """``build()``, once per tick however many clients ask."""
-        tick = self.c.stats["ticks"]
-        hit = self._cache.get(key)
-        if hit is None or hit[0] != tick:
-            hit = (tick, build())
-            self._cache[key] = hit
-        return hit[1]
-
-    def _loop_report(self) -> dict[str, Any] | None:
-        t = self.timing
-        if t is None:
-            return None
-
-        def ms(part: str) -> dict[str, float]:
-            a = t.recent_s(part, LOOP_WINDOW) * 1e3
-            return {} if not a.size else {"p50_ms": round(float(np.percentile(a, 50)), 3),
-                                          "p99_ms": round(float(np.percentile(a, 99)), 3),
-                                          "max_ms": round(float(a.max()), 3)}
-
-        now = time.monotonic()
-        hit = self._cache.get("loop")
-        if hit is None or now - hit[0] > LOOP_REPORT_EVERY_S:
-            hit = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, t.ticks),
-                         "lateness": ms("lateness"), "compute": ms("compute")})
-            self._cache["loop"] = hit
-        return {**hit[1], "ticks": t.ticks, "overruns": t.overruns, "skipped_ticks": t.skipped_ticks}
-
-    def _op_stop(self, client: _Client, r: Reader) -> dict[str, Any]:
+    async def _op_stop(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()
-        self.c.request_stop()
-        self._log("api_request", op="stop")
-        return {"state": self.c.state, "stopping": True}
+        return await self._command("stop")
 
-    def _op_clear(self, client: _Client, r: Reader) -> dict[str, Any]:
+    async def _op_clear(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()
-        if self.c.top_state != "FAULT":
-            raise ApiError(f"nothing to clear: the robot is {self.c.state}, not in FAULT "
-                           "(a clear acts on a fault present now)", "state")
-        self.c.request_clear_faults()
-        self._log("api_request", op="clear", fault=self.c.fault_reason)
-        return {"state": self.c.state, "clearing": self.c.fault_reason}
+        return await self._command("clear")
 
-    def _op_estop(self, client: _Client, r: Reader) -> dict[str, Any]:
+    async def _op_estop(self, client: _Client, r: Reader) -> dict[str, Any]:
         r.finish()
-        self.c.request_estop()
-        self._log("api_request", op="estop", level="warning")
-        return {"state": self.c.state, "estop": "sent with the next tick"}
+        return await self._command("estop")
 
     async def _op_submit(self, client: _Client, r: Reader) -> dict[str, Any]:
         given = [k for k in ("task", "steps", "path") if r.has(k)]
         if len(given) != 1:
             raise ApiError("request: give one of task (a task mapping), steps (a list) or path (a task file)")
         source = r.string("source", "request")  # what error lines call the task (a client's file name)
+        path = None
         if given[0] == "task":
             data, where = r.raw("task"), source
         elif given[0] == "steps":
@@ -545,7 +467,7 @@ class ApiServer:
                                f"yours), got {str(path)!r}")
             data, where = None, str(path)
         r.finish()
-        return await self._submit(data, where)
+        return await self._submit(data, where, None if path is None else str(path))
 
     async def _op_set_estimate(self, client: _Client, r: Reader) -> dict[str, Any]:
         return await self._one_step("set_estimate", r, ("chain", "q_deg"))
@@ -557,121 +479,96 @@ class ApiServer:
         """An op that is one task step: read by the task reader, dry-run, queued like a submit."""
         body = {k: r.raw(k) for k in keys if r.has(k)}
         r.finish()
-        return await self._submit({"name": kind, "steps": [{kind: body}]}, "request")
+        return await self._submit({"name": kind, "steps": [{kind: body}]}, "request", None)
 
-    async def _submit(self, data: Any, where: str) -> dict[str, Any]:
-        from plc_ctrl.tasks import parse_task
-
-        async with self._submitting:  # one dry run at a time: the second sees the first's goals
-            self._check_can_submit()
-            start = _copy_estimate(self.c.estimate)
-            cfg = self.session.cfg
-
-            def dry_run():
-                return parse_task(load_yaml(where) if data is None else data, cfg, where, start)
-
-            task = await asyncio.get_running_loop().run_in_executor(None, dry_run)
-            self._check_can_submit()  # the robot may have faulted meanwhile
-            if self.c.estimate.doubts != start.doubts or self.c.estimate.q_rad != start.q_rad:
-                raise ApiError("the estimate changed while the task was checked: submit again", "state")
-            n, goals = self.book.add(list(task.goals))
-            self.session.submit(goals)
-        self._log("api_submit", submission=n, task=task.name, goals=[g.where for g in goals])
-        return {"submission": n, "task": task.name, "goals": [g.where for g in goals],
-                "joint_moves": task.joint_moves, "plan": [p.as_dict() for p in task.plan]}
-
-    def _check_can_submit(self) -> None:
-        c = self.c
-        if c.stop_requested or c.top_state in ("STOPPING", "STOPPED"):
-            raise ApiError(f"plcd is stopping (state {c.state}): nothing more is taken", "state")
-        if c.top_state == "FAULT":
-            raise ApiError(f"the robot is in FAULT ({c.fault_reason}): clear it first", "state")
-        if c.busy:
-            goals = self.book.report()
-            now = [f"goal {goals['running']} running"] if goals["running"] else []
-            now += [f"{len(goals['queued'])} queued"] if goals["queued"] else []
-            raise ApiError(f"busy ({', '.join(now) or 'a goal ending'}): submit when they end "
-                           "(plc submit --wait, or plc wait N) or stop", "busy")
+    async def _submit(self, data: Any, where: str, path: str | None) -> dict[str, Any]:
+        """Dry-run from the estimate of the newest snapshot (in the worker, with its time limit),
+        then queued by the control process if the robot can take it and the estimate still holds."""
+        snap = self._snapshot()
+        if snap["refuse_submit"] is not None:
+            raise ApiError(snap["refuse_submit"]["error"], snap["refuse_submit"]["code"])
+        runner = self.link.dry_runner
+        if runner.busy:
+            raise ApiError(f"busy: the dry run of {runner.running} is in progress: submit when it ends", "busy")
+        name = repr(where) if path is not None or where != "request" else "the request"
+        task = await runner.run({"data": data, "where": where, "path": path, "estimate": snap["estimate"]}, name)
+        queued = await self._command("submit", goals=task["goals"], task=task["name"],
+                                     estimate_key=snap["estimate_key"])
+        return {"submission": queued["submission"], "task": task["name"], "goals": queued["goals"],
+                "joint_moves": task["joint_moves"], "plan": task["plan"]}
 
     def _start_wait(self, client: _Client, rid: Any, r: Reader) -> None:
         n = r.integer("submission", lo=0)
         r.finish()
-        if n not in self.book.submissions:
-            raise ApiError(f"request: submission: {self.book.why_unknown(n)}")
+        if len(client.waits) >= self.max_waits:
+            raise ApiError(f"at most {self.max_waits} waits may be pending on one connection", "busy")
         task = asyncio.get_running_loop().create_task(self._wait(client, rid, n))
-        self._waits.add(task)
-        task.add_done_callback(self._waits.discard)
+        client.waits.add(task)
+        task.add_done_callback(client.waits.discard)
 
     async def _wait(self, client: _Client, rid: Any, n: int) -> None:
         try:
-            while not client.closed:
-                out = self.book.outcome(n)
-                if out is not None:
-                    client.send({"id": rid, "ok": True, "result": out})
-                    return
-                await asyncio.sleep(0.02)
+            out = await self._command("wait", submission=n)
+            if out.get("pending"):
+                future = asyncio.get_running_loop().create_future()
+                self._waiters.setdefault(n, []).append(future)
+                try:
+                    out = await future
+                finally:
+                    waiting = self._waiters.get(n, [])
+                    if future in waiting:
+                        waiting.remove(future)
+                    if not waiting:
+                        self._waiters.pop(n, None)
+            client.send({"id": rid, "ok": True, "result": out})
+        except ApiError as e:
+            client.send({"id": rid, "ok": False, "code": e.code, "error": str(e)})
         except asyncio.CancelledError:
-            client.send({"id": rid, "ok": False, "code": "state",
-                         "error": f"plcd stopped before submission {n} ended (state {self.c.state})"})
+            pass  # the client left
+
+    def on_outcomes(self, outcomes: list[tuple[int, dict[str, Any]]]) -> None:
+        for n, out in outcomes:
+            for f in self._waiters.pop(n, []):
+                if not f.done():
+                    f.set_result(out)
 
     def _op_subscribe(self, client: _Client, r: Reader) -> dict[str, Any]:
         events = r.raw("events", True)
         if not isinstance(events, bool):
             r.fail("must be true or false", "events")
         level = r.choice("level", LEVELS, "info", what="level")
-        hz = r.number("telemetry_hz", 0, lo=0, hi=self.session.cfg.control_rate_hz)
+        hz = r.number("telemetry_hz", 0, lo=0, hi=self.link.info["control_rate_hz"])
         r.finish()
         client.events_level = LEVELS.index(level) if events else None
-        if client.telemetry is not None:
-            client.telemetry.cancel()
-            client.telemetry = None
-        if hz > 0:
-            client.telemetry = asyncio.get_running_loop().create_task(self._stream_telemetry(client, hz))
+        client.telemetry_hz, client.telemetry_due_s = float(hz), 0.0
+        self._telemetry_changed()
         return {"events": events, "level": level, "telemetry_hz": hz}
 
-    async def _stream_telemetry(self, client: _Client, hz: float) -> None:
-        loop = asyncio.get_running_loop()
-        period = 1.0 / hz
-        due = loop.time()
-        while not client.closed:
-            due += period
-            await asyncio.sleep(max(0.0, due - loop.time()))
-            if loop.time() - due > period:  # fell behind (a busy loop): skip, never bunch
-                due = loop.time()
-            sample = self._per_tick("telemetry", lambda: _dumps({"stream": "telemetry", **telemetry(self.session)}))
-            client.send_text(sample + "\n")
+    def _telemetry_changed(self) -> None:
+        self.link.set_telemetry_hz(max((c.telemetry_hz for c in self.clients if not c.closed), default=0.0))
 
-    # -- events, handed on after the tick that made them --------------------------------------
-    def _on_event(self, e: dict[str, Any]) -> None:
-        if not any(c.events_level is not None for c in self.clients):
-            return
-        self._pending_events.append(e)
-        if not self._flush_scheduled:
-            self._flush_scheduled = True
-            asyncio.get_running_loop().call_soon(self._flush_events)
+    # -- what the control process tells -------------------------------------------------------
+    def on_sample(self, sample: dict[str, Any]) -> None:
+        """A telemetry sample: to each subscriber at its own rate (a late one skips, never bunches)."""
+        t = sample["t"]
+        text = None
+        for client in list(self.clients):
+            if client.telemetry_hz and t >= client.telemetry_due_s:
+                client.telemetry_due_s = max(t, client.telemetry_due_s) + 1.0 / client.telemetry_hz
+                text = text or _dumps({"stream": "telemetry", **sample}) + "\n"
+                client.send_text(text)
 
-    def _flush_events(self) -> None:
-        self._flush_scheduled = False
-        events, self._pending_events = self._pending_events, []
-        if not events:
+    def on_events(self, events: list[dict[str, Any]]) -> None:
+        listening = [c for c in self.clients if c.events_level is not None]
+        if not listening or not events:
             return
         lines = [(LEVELS.index(e.get("level", "info")) if e.get("level") in LEVELS else 1,
                   _dumps({"stream": "event", **e}) + "\n") for e in events]
-        for client in list(self.clients):
-            if client.events_level is not None:
-                text = "".join(line for lvl, line in lines if lvl >= client.events_level)
-                if text:
-                    client.send_text(text)
-
-
-def _copy_estimate(est: Estimate) -> Estimate:
-    """A copy a dry run on another thread may read while the tick goes on changing the original."""
-    out = Estimate(est.cfg, {k: list(v) for k, v in est.q_rad.items()})
-    out.doubts = dict(est.doubts)
-    out.in_motion = set(est.in_motion)
-    return out
+        for client in listening:
+            text = "".join(line for lvl, line in lines if lvl >= client.events_level)  # type: ignore[operator]
+            if text:
+                client.send_text(text)
 
 
 def default_socket(state_dir: Path | None) -> Path | None:
     return state_dir / SOCKET_NAME if state_dir is not None else None
-

@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("dir", type=Path)
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=_cmd_replay)
+    sub.add_parser("sim-robot", add_help=False,
+                   help="the simulated robot alone, in real time on a plc_unix bus (plc sim-robot --help)")
     return p
 
 
@@ -121,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if client.wants_client(argv):  # a running plcd's client: stdlib only, so it starts at once
         return client.main(argv)
+    if argv[:1] == ["sim-robot"]:  # its own process and signals: plc_ctrl/shell/simproc.py
+        from plc_ctrl.shell import simproc
+
+        return simproc.main(argv[1:])
     from plc_ctrl.config import ConfigError
 
     args = build_parser().parse_args(argv)

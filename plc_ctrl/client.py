@@ -1,6 +1,11 @@
 """``plc status|submit|wait|stop|clear|estop|watch|set-estimate|locate --socket PATH``: a running
 plcd's API client (stdlib sockets; the protocol is in plc_ctrl/api.py and docs/architecture.md).
 
+``plc estop`` and ``plc stop`` go to plcd's control socket (a datagram socket the control process
+reads itself, beside the API socket: no number of API clients can keep them out), and to the API
+only where there is none. ``plc status`` asks the API and, when the API refuses or does not
+answer, the control socket.
+
 Exit codes: 0 done (for ``submit --wait``: every goal done); 1 plcd said no, a goal did not
 succeed, or plcd cannot be reached; 2 bad input (arguments, a task the dry run refuses).
 """
@@ -52,14 +57,27 @@ class Connection:
                 raw = self.file.readline()
             except socket.timeout:
                 raise ClientError(f"plcd at {self.path} did not answer in time") from None
+            except OSError as e:
+                raise ClientError(f"plcd at {self.path} closed the connection ({e.strerror or e})") from None
             if not raw:
                 raise ClientError(f"plcd at {self.path} closed the connection")
             yield json.loads(raw)
 
     def send(self, op: str, **fields: Any) -> int:
         rid = next(self._ids)
-        self.sock.sendall((json.dumps({"id": rid, "op": op, **fields}) + "\n").encode())
+        try:
+            self.sock.sendall((json.dumps({"id": rid, "op": op, **fields}) + "\n").encode())
+        except OSError:  # plcd refused the connection and closed it: its line says why
+            raise ClientError(self._refusal() or f"plcd at {self.path} closed the connection") from None
         return rid
+
+    def _refusal(self) -> str | None:
+        try:
+            raw = self.file.readline()
+            msg = json.loads(raw) if raw else None
+        except (OSError, ValueError):
+            return None
+        return msg.get("error") if isinstance(msg, dict) and not msg.get("ok", True) else None
 
     def call(self, op: str, timeout_s: float | None = None, **fields: Any) -> dict[str, Any]:
         """Send a request and return its result; ClientError with plcd's line if it said no."""
@@ -75,6 +93,45 @@ class Connection:
         raise AssertionError("unreachable")
 
 
+def control_socket_path(api_socket: Path) -> Path:
+    """Beside the API socket (as plc_ctrl/shell/controlsock.py names it): plcd-control.sock."""
+    return api_socket.with_name(f"{api_socket.stem}-control{api_socket.suffix}")
+
+
+def control_call(api_socket: Path, op: str, timeout_s: float | None) -> dict[str, Any]:
+    """``op`` (estop, stop, status) on plcd's control socket: one datagram each way, re-sent every
+    0.2 s until answered (a datagram may find the queue full) or the timeout; ClientError if not."""
+    import time
+
+    path = control_socket_path(api_socket)
+    if not path.exists():
+        raise ClientError(f"no control socket at {path}")
+    rid = f"{os.getpid()}-{time.monotonic_ns()}"
+    request = json.dumps({"id": rid, "op": op}).encode()
+    deadline = time.monotonic() + (timeout_s if timeout_s is not None else 10.0)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+        s.bind("")  # an autobound address the answer comes back to
+        while True:
+            try:
+                s.sendto(request, str(path))
+            except (BlockingIOError, ConnectionRefusedError, FileNotFoundError) as e:
+                if isinstance(e, (ConnectionRefusedError, FileNotFoundError)):
+                    raise ClientError(f"nobody answers at {path} (is plcd running?)") from None
+            s.settimeout(max(0.01, min(0.2, deadline - time.monotonic())))
+            try:
+                while True:
+                    msg = json.loads(s.recv(1 << 20))
+                    if msg.get("id") == rid:
+                        break
+            except socket.timeout:
+                if time.monotonic() >= deadline:
+                    raise ClientError(f"plcd's control socket {path} did not answer in time") from None
+                continue
+            if not msg.get("ok"):
+                raise ClientError(msg.get("error", "refused"), EXIT_USAGE if msg.get("code") == "bad_request" else EXIT_FAILED)
+            return msg["result"]
+
+
 def _socket_of(args: argparse.Namespace) -> Path:
     path = args.socket or os.environ.get(SOCKET_ENV)
     if not path:
@@ -85,19 +142,70 @@ def _socket_of(args: argparse.Namespace) -> Path:
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        if args.command in ("estop", "stop", "status"):
+            done = _by_control_socket(args)
+            if done is not None:
+                return done
         conn = Connection(_socket_of(args), args.timeout_s)
     except ClientError as e:
-        print(f"plc {args.command}: {e}", file=sys.stderr)
-        return e.code
+        if args.command == "status" and e.code != EXIT_USAGE:
+            try:
+                return _status_by_control_socket(args, str(e))
+            except ClientError:
+                pass
+        return _fail(args, e)
+    except BrokenPipeError:  # `plc status | head -1`: the reader left
+        return _quiet_stdout(EXIT_OK)
     try:
         return int(args.client_func(conn, args) or 0)
     except ClientError as e:
-        print(f"plc {args.command}: {e}", file=sys.stderr)
-        return e.code
+        if args.command == "status":  # the API is there but will not serve: the control socket will
+            try:
+                return _status_by_control_socket(args, str(e))
+            except ClientError:
+                pass
+        return _fail(args, e)
     except KeyboardInterrupt:
         return EXIT_FAILED
+    except BrokenPipeError:
+        return _quiet_stdout(EXIT_OK)
     finally:
         conn.close()
+
+
+def _fail(args: argparse.Namespace, e: ClientError) -> int:
+    try:
+        print(f"plc {args.command}: {e}", file=sys.stderr)
+    except OSError:
+        pass
+    return e.code
+
+
+def _quiet_stdout(code: int) -> int:
+    """The reader of our output left (``| head``): no more output, and no traceback at exit."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except OSError:
+        pass
+    return code
+
+
+def _by_control_socket(args: argparse.Namespace) -> int | None:
+    """estop and stop through the control socket (None: there is none, use the API)."""
+    if args.command == "status":
+        return None
+    path = _socket_of(args)
+    if not control_socket_path(path).exists():
+        return None
+    r = control_call(path, args.command, args.timeout_s)
+    _print(args, r, f"{args.command}: ok (state {r['state']})")
+    return EXIT_OK
+
+
+def _status_by_control_socket(args: argparse.Namespace, why: str) -> int:
+    r = control_call(_socket_of(args), "status", args.timeout_s)
+    print(f"plc status: the API did not serve ({why}): this is the control socket's status", file=sys.stderr)
+    return _show_status(args, r)
 
 
 def _print(args: argparse.Namespace, result: Any, text: str) -> None:
@@ -106,7 +214,10 @@ def _print(args: argparse.Namespace, result: Any, text: str) -> None:
 
 # -- commands ---------------------------------------------------------------------------------
 def _status(conn: Connection, args: argparse.Namespace) -> int:
-    r = conn.call("status")
+    return _show_status(args, conn.call("status"))
+
+
+def _show_status(args: argparse.Namespace, r: dict[str, Any]) -> int:
     if args.json:
         print(json.dumps(r))
         return EXIT_OK

@@ -3,6 +3,11 @@
 ``Session`` is shared by the lockstep harness (virtual clock, as fast as the CPU allows) and the
 real-time loop (monotonic clock, absolute deadlines). Both call ``tick(now_s)``:
 sim reads and steps → host reads → Controller.step → host writes.
+
+Every input the shell gives the controller between ticks goes through the Session (``submit``,
+``request_stop``, ``request_clear_faults``, ``request_estop``, and the journal's acknowledgements),
+and its ``taps`` hear each one and each tick's frames in and out: a recording is a tap
+(``io/record.py``), not methods swapped at run time.
 """
 
 from __future__ import annotations
@@ -10,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -26,6 +31,14 @@ from plc_ctrl.sim import SimRobot
 
 TickHook = Callable[["Session", float, list[Frame]], None]
 Port = BusPort | ExchangePort
+
+
+class SessionTap(Protocol):
+    """What a tap hears: each input to the controller (before the tick it precedes), each tick."""
+
+    def on_input(self, call: str, args: tuple) -> None: ...
+
+    def on_tick(self, now_s: float, frames_in: list[Frame], frames_out: list[Frame]) -> None: ...
 
 
 def starting_estimate(cfg: RobotConfig, state_dir: Path | None) -> tuple[Estimate, list[str]]:
@@ -69,6 +82,10 @@ class SessionOptions:
     # how far its clock is ahead of this session's (the new host's clock starts at 0)
     sim_robot: Any = None
     sim_clock_offset_s: float = 0.0
+    # a goal's planning (reach's IK, locate's search) may run in a tick only where no deadline is
+    # at stake: lockstep. The real-time daemon takes the dry run's plan, or fails the goal.
+    plan_in_tick: bool = True
+    sim_scenario_elsewhere: bool = False  # the simulated robot runs in its own process: its plant's part is there
 
 
 class Session:
@@ -77,6 +94,8 @@ class Session:
         self.opts = opts
         self.log = opts.log
         self.hooks: list[TickHook] = []
+        self.taps: list[SessionTap] = []
+        self._acked: tuple[int, str | None] = (0, None)
         self.now_s = 0.0
         self.notes: list[str] = []
         self.journal: JournalWriter | None = None
@@ -87,7 +106,7 @@ class Session:
             self.journal = JournalWriter(opts.state_dir)
         q0 = estimate.q_rad
         self.controller = Controller(cfg, estimate=estimate, clear_node_faults_at_start=opts.clear_node_faults_at_start,
-                                     journal_required=self.journal is not None)
+                                     journal_required=self.journal is not None, plan_in_tick=opts.plan_in_tick)
         if self.journal is not None:
             self.controller.journal("session start")  # what this session starts from, doubts included
 
@@ -104,9 +123,10 @@ class Session:
             from plc_ctrl.io.faultbus import FaultBus
             from plc_ctrl.sim.scenario import apply_to_sim
 
-            if self.sim is None:
+            if self.sim is not None:
+                apply_to_sim(opts.scenario, self.sim)
+            elif not opts.sim_scenario_elsewhere:
                 raise ValueError("a scenario needs the simulator (--sim)")
-            apply_to_sim(opts.scenario, self.sim)
             if bus_faults:
                 host = self.fault_bus = FaultBus(host, bus_faults, seed=opts.scenario.seed, clock=lambda: self.now_s)
         if opts.wrap_host_bus is not None:
@@ -128,8 +148,36 @@ class Session:
         sim_port = BusPort(open_bus("virtual", channel)) if self.sim is not None else None
         return sim_port, open_bus("virtual" if opts.sim else opts.interface, channel, self.cfg.bus.bitrate)
 
+    # -- inputs (between ticks) ------------------------------------------------------------------
+    def _input(self, call: str, *args: Any) -> None:
+        for tap in self.taps:
+            tap.on_input(call, args)
+
     def submit(self, goals: list[Goal]) -> None:
+        self._input("submit", goals)
         self.controller.submit(goals)
+
+    def request_stop(self) -> None:
+        self._input("request_stop")
+        self.controller.request_stop()
+
+    def request_clear_faults(self) -> None:
+        self._input("request_clear_faults")
+        self.controller.request_clear_faults()
+
+    def request_estop(self) -> None:
+        self._input("request_estop")
+        self.controller.request_estop()
+
+    def _ack_journal(self) -> None:
+        """The journal writer's word, given to the controller when it changed."""
+        j = self.journal
+        assert j is not None
+        ack = (j.durable_seq, j.errors[-1] if j.errors else None)
+        if ack != self._acked:
+            self._acked = ack
+            self._input("ack_journal", *ack)
+            self.controller.ack_journal(*ack)
 
     def tick(self, now_s: float) -> list[Frame]:
         self.now_s = now_s
@@ -141,9 +189,11 @@ class Session:
             self.sim_port.send(self.sim.step(sim_now))
         frames_in = self.host_port.recv_all()
         if self.journal is not None:
-            self.controller.ack_journal(self.journal.durable_seq, self.journal.errors[-1] if self.journal.errors else None)
+            self._ack_journal()
         frames_out = self.controller.step(now_s, frames_in)
         self.host_port.send(frames_out)
+        for tap in self.taps:
+            tap.on_tick(now_s, frames_in, frames_out)
         self._write_journal()
         events = self.controller.drain_events()
         if events:
@@ -164,7 +214,7 @@ class Session:
             self.journal.put(seq, body)
         if self.synchronous_journal:
             self.journal.flush()
-            self.controller.ack_journal(self.journal.durable_seq, self.journal.errors[-1] if self.journal.errors else None)
+            self._ack_journal()
 
     def _log(self, e: dict[str, Any]) -> None:
         if self.log is not None:
@@ -271,11 +321,11 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None
         now_s = k * period
         if signals is not None and (signals.stops, signals.clears) != (seen_stops, seen_clears):
             if signals.stops > seen_stops:
-                c.request_stop()
+                session.request_stop()
                 if c.top_state == "FAULT":
                     break  # nothing to finish: a held robot stops where it is
             if signals.clears > seen_clears:
-                c.request_clear_faults()
+                session.request_clear_faults()
             seen_stops, seen_clears = signals.stops, signals.clears
         session.tick(now_s)
         k += 1
@@ -287,8 +337,8 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None
                 fault_tick = k
             elif k - fault_tick > 5:
                 break
-        elif c.state == "IDLE" and not c.busy and now_s >= min_s:
-            c.request_stop()
+        elif c.state == "IDLE" and not c.busy and now_s >= min_s and not c.stop_requested:
+            session.request_stop()
         if now_s >= max_sim_s:
             session._log({"t": now_s, "event": "sim_time_limit", "level": "error", "max_sim_s": max_sim_s})
             break

@@ -22,7 +22,6 @@ import pytest
 from plc_ctrl import client
 from plc_ctrl.api import ApiServer, parse_request, socket_problem, ApiError
 from plc_ctrl.config import load_config
-from plc_ctrl.io.eventlog import EventLog
 from plc_ctrl.runtime import Session, SessionOptions
 from tests.conftest import ROOT, config_path
 
@@ -266,31 +265,73 @@ def test_stop_through_the_api_ends_the_session_cleanly(plcd):
 
 
 # -- limits, on a server in this process ------------------------------------------------------
-def _session(tmp_path: Path) -> Session:
-    cfg = load_config(ARM)
-    return Session(cfg, SessionOptions(log=EventLog(tmp_path / "events.jsonl")))
+class LocalLink:
+    """The link an ApiServer has to the control process, here to a Session in this process that
+    does not tick: commands answered by the same ControlEndpoint, a snapshot made for each ask."""
+
+    def __init__(self, session: Session):
+        from plc_ctrl.shell.dryrun_worker import DryRunner
+        from plc_ctrl.shell.endpoint import ControlEndpoint
+
+        self.endpoint = ControlEndpoint(session)
+        cfg = session.cfg
+        self.info = {"robot": cfg.name, "config_path": str(cfg.path), "control_pid": os.getpid(),
+                     "control_rate_hz": cfg.control_rate_hz}
+        self.dry_runner = DryRunner(str(cfg.path), Path(cfg.path).read_text(), 30.0)
+        self.snapshot_version = 0
+        self.logged: list[dict] = []
+        self.telemetry_hz = 0.0
+
+    @property
+    def snapshot(self) -> dict:
+        self.snapshot_version += 1
+        return self.endpoint.snapshot()
+
+    async def command(self, op: str, **args) -> dict:
+        return self.endpoint.handle(op, args)
+
+    def set_telemetry_hz(self, hz: float) -> None:
+        self.telemetry_hz = hz
+
+    def log(self, event: str, level: str = "info", **fields) -> None:
+        self.logged.append({"event": event, "level": level, **fields})
 
 
-def _serve(tmp_path: Path, body, **kw):
-    session = _session(tmp_path)
+def _serve(tmp_path: Path, body, samples_hz: float = 0.0, **kw):
+    """``body(path, server)`` on a thread while an ApiServer serves ``path`` in this process; with
+    ``samples_hz`` the server is fed telemetry samples at that rate, as the control process would."""
+    session = Session(load_config(ARM), SessionOptions())
     sock_dir = tmp_path / "s"
-    sock_dir.mkdir(mode=0o700)
+    sock_dir.mkdir(mode=0o700, parents=True)
     path = sock_dir / "plcd.sock"
 
+    async def feed(server):
+        from plc_ctrl.live import telemetry
+
+        t = 0.0
+        while True:
+            await asyncio.sleep(1.0 / samples_hz)
+            t += 1.0 / samples_hz
+            server.on_sample({**telemetry(session), "t": t})
+
     async def main():
-        server = ApiServer(session, path, **kw)
+        link = LocalLink(session)
+        server = ApiServer(link, path, **kw)
         await server.start()
+        feeder = asyncio.get_running_loop().create_task(feed(server)) if samples_hz else None
         loop = asyncio.get_running_loop()
         try:
             return await loop.run_in_executor(None, body, path, server)
         finally:
+            if feeder is not None:
+                feeder.cancel()
             await server.close()
+            await link.dry_runner.close()
 
     try:
         return asyncio.run(main())
     finally:
         session.close()
-        session.log.close()
 
 
 def test_at_most_max_clients_and_a_peer_of_another_uid_is_refused(tmp_path):
@@ -299,7 +340,8 @@ def test_at_most_max_clients_and_a_peer_of_another_uid_is_refused(tmp_path):
         assert a.result("version")["api"] == 1 and b.result("version")["api"] == 1
         c = Api(path)
         r = c.reply()
-        assert r == {"id": None, "ok": False, "code": "busy", "error": "too many clients (2): try again later"}
+        assert r["ok"] is False and r["code"] == "refused" and r["error"].startswith("too many clients (2): try again")
+        assert "control socket" in r["error"]  # where estop, stop and status still get in
         a.close()
         until(lambda: len(server.clients) == 1)
         d = Api(path)
@@ -321,12 +363,14 @@ def test_a_slow_subscriber_is_dropped_not_waited_for(tmp_path):
         slow = Api(path)
         slow.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         slow.result("subscribe", telemetry_hz=250)  # and never reads again
+        assert server.link.telemetry_hz == 250  # the control process is asked for samples at that rate
         fast = Api(path)
         until(lambda: fast.result("status")["api"]["dropped"] == 1)
         assert fast.result("status")["api"]["clients"] == 1  # the others go on
+        assert server.link.telemetry_hz == 0  # nobody wants telemetry now
         return True
 
-    assert _serve(tmp_path, body, max_buffer_bytes=16 * 1024)
+    assert _serve(tmp_path, body, samples_hz=250, max_buffer_bytes=16 * 1024)
 
 
 def test_one_step_ops_are_task_steps_dry_run_and_queued(tmp_path):
@@ -342,6 +386,24 @@ def test_one_step_ops_are_task_steps_dry_run_and_queued(tmp_path):
         return True
 
     assert _serve(tmp_path, body)
+
+
+def test_an_idle_connection_is_closed_and_waits_are_bounded_per_connection(tmp_path):
+    def body(path, server):
+        idle = Api(path)
+        r = idle.reply()  # it says nothing: after the idle timeout plcd says so and closes
+        assert r == {"id": None, "ok": False, "code": "refused", "error": "idle for 0.3 s: connection closed"}
+        assert idle.file.readline() == b""
+        api = Api(path)
+        n = api.result("submit", steps=[{"wait": {"seconds": 1}}])["submission"]
+        for i in range(5):  # pipelined: two pending, then refused at once
+            api.send_raw((json.dumps({"id": 100 + i, "op": "wait", "submission": n}) + "\n").encode())
+        refused = [api.reply() for _ in range(3)]
+        assert [(r["id"], r["code"]) for r in refused] == [(102, "busy"), (103, "busy"), (104, "busy")]
+        assert refused[0]["error"] == "at most 2 waits may be pending on one connection"
+        return server.idle_closed
+
+    assert _serve(tmp_path, body, idle_timeout_s=0.3, max_waits=2) == 1
 
 
 def test_parse_request_refuses_what_json_allows_but_we_do_not():

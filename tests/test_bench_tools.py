@@ -47,10 +47,17 @@ def test_bench_scale_generates_chains_past_the_bus_budget():
     assert r["us_per_node_per_tick"] > 0
 
 
-def test_bench_realtime_reports_the_loop():
-    from plc_ctrl.realtime import RealtimeRequest
+def test_bench_realtime_puts_plcd_beside_a_null_loop_of_the_same_pacer():
+    from plc_ctrl.config import load_config
+    from plc_ctrl.shell.pacing import null_loop
 
-    r = bench_realtime.one_loop(100, RealtimeRequest())
-    assert r["state"] == "STOPPED" and r["period_ms"] == 2.0
-    assert {"lateness", "compute", "spin", "overruns", "cpu_percent", "load_average_1min", "controller_step"} <= set(r)
-    assert 0 < r["controller_step"]["p50_ms"] <= r["compute"]["max_ms"]  # a part of the tick's compute
+    cfg = ROOT / "config" / "five_unit_arm.yaml"
+    null = null_loop(50, load_config(cfg).period_s)
+    run = bench_realtime.plcd_run(cfg, 100, loaded=False, rt=False, sim_process=True)
+    parts = {"lateness", "compute", "spin", "overruns", "late_by_a_period", "cpu_percent", "steal_percent"}
+    assert parts <= set(null) and parts <= set(run)
+    assert (null["ticks"], null["waker"]) == (50, run["waker"])  # the same waker, its baseline
+    assert run["ticks"] >= 100 and run["state"] == "STOPPED" and run["fault"] is None
+    assert run["gc"]["frozen"] is True
+    v = bench_realtime.verdict(null, run)
+    assert set(v) == {"overruns_over_null_percent_of_ticks", "p99_lateness_over_null_ms", "cpu_percent", "fault"}

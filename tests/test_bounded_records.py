@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from plc_ctrl import api
+from plc_ctrl.shell import submissions as api
 from plc_ctrl.config import load_config
 from plc_ctrl.control import controller as controller_module
 from plc_ctrl.control import states

@@ -1,10 +1,9 @@
-"""The real-time loop's kernel requests (plcd --rt, --cpu): granted or refused with one line, the
-loop carrying on either way; its timer; its GC policy; the JSON it reports. Behaviour only: no
-wall-clock figure is asserted."""
+"""The control process's loop: its kernel requests (plcd --rt, --cpu) granted or refused with one
+line, the loop carrying on either way; its pacer; its GC policy; the JSON it reports. Behaviour
+only: no wall-clock figure is asserted."""
 
 from __future__ import annotations
 
-import asyncio
 import errno
 import gc
 import json
@@ -17,13 +16,17 @@ import pytest
 
 from plc_ctrl import daemon, realtime
 from plc_ctrl.config import load_config
-from plc_ctrl.realtime import RealtimeGrant, RealtimeRequest, Waker, apply_realtime, collect_garbage_if_due
+from plc_ctrl.realtime import RealtimeRequest
 from plc_ctrl.runtime import Session, SessionOptions
+from plc_ctrl.shell import gc_policy
+from plc_ctrl.shell.control import RealtimeOptions, run_realtime
+from plc_ctrl.shell.gc_policy import GcPolicy
+from plc_ctrl.shell.pacing import Pacer
 
 from .conftest import ROOT, config_path
 
 LOOP_KEYS = {"period_ms", "ticks", "lateness", "compute", "spin", "overruns", "skipped_ticks", "cpu_percent", "waker",
-             "realtime"}
+             "realtime", "gc", "late_by_a_period", "margin_ms", "steal_percent", "steal_cores", "since_ready"}
 GRANT_KEYS = {"scheduler", "priority", "cpu", "memory_locked", "gc_frozen", "refused", "gc_collections", "gc_forced"}
 
 
@@ -35,19 +38,22 @@ def check_loop_report(loop: dict, period_ms: float) -> None:
         assert set(p) == {"p50_ms", "p99_ms", "max_ms"}
         assert 0.0 <= p["p50_ms"] <= p["p99_ms"] <= p["max_ms"]
     assert loop["overruns"] >= 0 and loop["skipped_ticks"] >= loop["overruns"]
-    assert 0.0 < loop["cpu_percent"] <= 100.0  # one thread: at most one core
-    assert loop["waker"] in ("timerfd", "asyncio.sleep")
+    assert 0.0 < loop["cpu_percent"] <= 100.0 * (os.cpu_count() or 1)  # the process's threads
+    assert loop["waker"] in ("timerfd", "sleep")
     assert set(loop["realtime"]) == GRANT_KEYS
+    assert loop["gc"]["frozen"] is True and loop["realtime"]["gc_frozen"] is True  # with or without --rt
+    since = loop["since_ready"]  # the ticks after the handshake, without start-up's
+    assert 0 < since["ticks"] < loop["ticks"] and since["overruns"] <= loop["overruns"]
 
 
-def run_loop(cfg, rt: RealtimeRequest, duration_s: float = 0.4) -> dict:
+def run_loop(cfg, rt: RealtimeRequest, duration_s: float = 0.6) -> dict:
     session = Session(cfg, SessionOptions(bus="python-can"))
     try:
-        timing = asyncio.run(daemon.run_realtime(session, duration_s, rt=rt))
+        loop = run_realtime(session, RealtimeOptions(duration_s=duration_s, rt=rt))
     finally:
         session.close()
     assert session.controller.state == "STOPPED"
-    return timing.report()
+    return loop.report()
 
 
 @pytest.fixture
@@ -87,8 +93,8 @@ def test_without_rt_the_loop_asks_for_nothing_and_reports_its_timing():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     policy, affinity = os.sched_getscheduler(0), os.sched_getaffinity(0)
     loop = run_loop(cfg, RealtimeRequest())
-    assert loop["realtime"] == {"scheduler": "SCHED_OTHER", "priority": 0, "cpu": None, "memory_locked": False,
-                                "gc_frozen": False, "refused": [], "gc_collections": 0, "gc_forced": 0}
+    grant = {k: v for k, v in loop["realtime"].items() if not k.startswith("gc_")}
+    assert grant == {"scheduler": "SCHED_OTHER", "priority": 0, "cpu": None, "memory_locked": False, "refused": []}
     check_loop_report(loop, 4.0)
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == (policy, affinity)
 
@@ -139,46 +145,38 @@ def test_a_config_sets_the_priority_within_bounds(tmp_path):
         load_config(bad)
 
 
-def test_the_waker_never_wakes_before_its_instant_and_yields_even_when_it_has_passed():
-    async def go(waker):
-        order = []
-        asyncio.get_running_loop().call_soon(order.append, "other task")
-        await waker.wait_until(time.monotonic() - 1.0)  # passed: still goes round the loop once
-        order.append("woke")
-        woke_after = []
-        for dt in (0.003, 0.0005, 0.002):
-            t = time.monotonic() + dt
-            await waker.wait_until(t)
-            woke_after.append(time.monotonic() >= t)
-        return order, woke_after
-
+def test_the_pacer_never_wakes_before_its_instant_and_spins_at_most_its_margin():
     for use_timerfd in (True, False):
-        waker = Waker(use_timerfd)
+        pacer = Pacer(use_timerfd=use_timerfd)
         try:
-            order, woke_after = asyncio.run(go(waker))
+            assert pacer.wait_until(time.monotonic() - 1.0) == 0.0  # passed: back at once, nothing spun
+            for dt in (0.003, 0.0005, 0.002, 0.0):
+                t = time.monotonic() + dt
+                spun = pacer.wait_until(t)
+                assert time.monotonic() >= t
+                assert 0.0 <= spun <= max(dt, pacer.margin_s) + 1e-9
         finally:
-            waker.close()
-        assert order == ["other task", "woke"]
-        assert woke_after == [True, True, True]
-        assert waker.kind == ("timerfd" if use_timerfd and sys.platform == "linux" else "asyncio.sleep")
+            pacer.close()
+        assert pacer.kind == ("timerfd" if use_timerfd and sys.platform == "linux" else "sleep")
 
 
 def test_garbage_is_collected_only_with_time_to_spare_unless_it_piles_up():
-    grant = RealtimeGrant(RealtimeRequest(rt=True), gc_frozen=True)
+    policy = GcPolicy()
     was = gc.isenabled()
-    gc.disable()
+    policy.start()
+    junk = []
     try:
-        gc.collect()
+        assert not gc.isenabled() and gc.get_freeze_count() > 0  # start-up's objects frozen
         junk = [[] for _ in range(gc.get_threshold()[0] + 10)]
-        collect_garbage_if_due(grant, spare_s=0.0)
-        assert grant.gc_collections == 0  # due, but no time to spare
-        collect_garbage_if_due(grant, spare_s=0.01)
-        assert (grant.gc_collections, grant.gc_forced) == (1, 0)
-        junk += [[] for _ in range(realtime.GC_PILE_UP * gc.get_threshold()[0] + 10)]
-        collect_garbage_if_due(grant, spare_s=0.0)
-        assert (grant.gc_collections, grant.gc_forced) == (2, 1)  # piled up: collected anyway
-        collect_garbage_if_due(RealtimeGrant(RealtimeRequest()), spare_s=1.0)  # not frozen: automatic GC's job
+        policy.in_slack(0.0)
+        assert policy.collections == [0, 0, 0]  # due, but no time to spare
+        policy.in_slack(0.01)
+        assert sum(policy.collections) == 1 and policy.forced == 0 and policy.longest_pause_s > 0
+        junk += [[] for _ in range(gc_policy.PILE_UP * gc.get_threshold()[0] + 10)]
+        policy.in_slack(0.0)
+        assert sum(policy.collections) == 2 and policy.forced == 1  # piled up: the cheapest, anyway
+        assert policy.report()["frozen"] is True
     finally:
         del junk
-        if was:
-            gc.enable()
+        policy.stop()
+    assert gc.isenabled() == was and gc.get_freeze_count() == 0

@@ -4,7 +4,11 @@ The controller collects events as plain dicts (with the virtual or monotonic ``t
 hands them to ``EventLog.emit``, which stamps the wall-clock ``ts`` (Unix seconds) beside ``t``,
 tells its listeners (the API's subscribers, a recording), renders the line with structlog and
 queues it. A file log is rotated by size: ``events.jsonl`` → ``events.jsonl.1`` … ``.{keep}``,
-always at a line boundary; every session begins with a ``session_start`` record.
+always at a line boundary; every session begins with a ``session_start`` record. The files are
+mode 0600 (the event log says what the robot did and where it stands). ``reopen()`` reopens the
+file (plcd's SIGHUP: logrotate moved it); ``write(e)`` takes an event already stamped in another
+process (the control process's, in the service process). A write that fails (a full disk, a
+terminal that hung up) is counted, never raised.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import IO, Any, Callable
 import structlog
 
 _LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40}
+_REOPEN = object()
 MAX_BYTES = 16 << 20  # per file, before it is rotated
 KEEP = 4  # rotated files kept beside the current one
 
@@ -31,12 +36,15 @@ class _Writer(threading.Thread):
     def __init__(self, stream: IO[str] | None, path: Path | None, max_bytes: int, keep: int):
         super().__init__(name="plc-log-writer", daemon=True)
         self.path, self.max_bytes, self.keep = path, max_bytes, keep
+        self.write_errors = 0
         self.stream = stream if path is None else self._open()
-        self.q: "queue.SimpleQueue[str | None]" = queue.SimpleQueue()
+        self.q: "queue.SimpleQueue[Any]" = queue.SimpleQueue()
 
     def _open(self) -> IO[str]:
         assert self.path is not None
-        f = open(self.path, "a", encoding="utf-8")
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        os.fchmod(fd, 0o600)  # (a file an older plcd made 0644)
+        f = os.fdopen(fd, "a", encoding="utf-8")
         self.written = f.tell()
         return f
 
@@ -56,16 +64,27 @@ class _Writer(threading.Thread):
             line = self.q.get()
             if line is None:
                 break
+            try:
+                if line is _REOPEN:
+                    if self.path is not None:
+                        self.stream.close()
+                        self.stream = self._open()
+                    continue
+                if self.path is not None:
+                    if self.written and self.written + len(line) + 1 > self.max_bytes:
+                        self._rotate()
+                    self.written += len(line.encode()) + 1
+                self.stream.write(line + "\n")
+                if self.q.empty():
+                    self.stream.flush()
+            except (OSError, ValueError):
+                self.write_errors += 1
+        try:
+            self.stream.flush()
             if self.path is not None:
-                if self.written and self.written + len(line) + 1 > self.max_bytes:
-                    self._rotate()
-                self.written += len(line.encode()) + 1
-            self.stream.write(line + "\n")
-            if self.q.empty():
-                self.stream.flush()
-        self.stream.flush()
-        if self.path is not None:
-            self.stream.close()
+                self.stream.close()
+        except (OSError, ValueError):
+            self.write_errors += 1
 
 
 class EventLog:
@@ -90,6 +109,20 @@ class EventLog:
         if _LEVELS.get(level, 20) < self.min_level:
             return
         self._writer.q.put(self._render(None, level, e))
+
+    def write(self, e: dict[str, Any]) -> None:
+        """An event stamped elsewhere (its ``ts`` kept): counted, filtered by level, written."""
+        level = e.get("level", "info")
+        self.counts[level] = self.counts.get(level, 0) + 1
+        if _LEVELS.get(level, 20) >= self.min_level:
+            self._writer.q.put(self._render(None, level, e))
+
+    def reopen(self) -> None:
+        self._writer.q.put(_REOPEN)
+
+    @property
+    def write_errors(self) -> int:
+        return self._writer.write_errors
 
     def emit_all(self, events: list[dict[str, Any]]) -> None:
         for e in events:

@@ -54,7 +54,9 @@ def write_journal_body(state_dir: Path, body: dict[str, Any]) -> None:
     state_dir.mkdir(parents=True, exist_ok=True)
     final = state_dir / JOURNAL_NAME
     tmp = state_dir / (JOURNAL_NAME + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
+    os.fchmod(fd, 0o600)  # where the robot stands is plcd's user's business only
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
         json.dump(body, f, allow_nan=False)
         f.flush()
         os.fsync(f.fileno())

@@ -11,9 +11,12 @@
   and how many frames it read and sent) and ``/plc/input`` (every call the shell made on the
   controller between ticks: goals, stop, clear, e-stop, journal acknowledgements).
 
-How it hooks in (nothing of python-can's internals): the host ``BusPort``'s ``send`` and
-``recv_all`` and the controller's input methods are wrapped on the instance, and a Session tick
-hook closes each tick. The loop thread only queues tuples; a writer thread formats and writes.
+How it hooks in: ``RecordTap`` is one of the Session's taps (``Session.taps``: every input the
+shell gives the controller, every tick's frames in and out) and listens to its event log; it only
+makes small tuples (``items``) and hands them to a sink. ``RecordWriter`` takes the items on a
+thread of its own and formats and writes both files. In one process (lockstep) ``Recorder`` joins
+the two; in the real-time daemon the tap runs in the control process and the items cross the
+channel to the writer in the service process, so the tick never formats a frame.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ import json
 import math
 import os
 import queue
-import sys
 import threading
 import time
 from pathlib import Path
@@ -37,8 +39,6 @@ from plc_ctrl.jsonout import dumps_compact
 CAN_LOG = "can.log"
 TELEMETRY = "telemetry.mcap"
 TELEMETRY_HZ = 50.0
-CONTROLLER_INPUTS = ("submit", "request_stop", "request_clear_faults", "request_estop", "ack_journal")
-SWITCH_INTERVAL_S = 0.0005
 SCENE_KEYFRAME_S = 1.0  # the scene is sent when the robot moved, and at least this often
 CHAIN_SPACING_MM = 100.0  # chains are drawn side by side: a config gives no base poses
 
@@ -59,6 +59,17 @@ def record_dir_problem(directory: Path) -> str | None:
 # what the controller was given, as JSON (for replay)
 
 
+def _recordable_types() -> dict[str, type]:
+    """The dataclasses a recorded input may hold: the goal kinds and what a dry run attached."""
+    from plc_ctrl.control.goals import kinds
+    from plc_ctrl.control.reach import ReachPlan
+    from plc_ctrl.model.locate import LocateResult
+
+    out = {name: obj for name, obj in vars(kinds).items() if dataclasses.is_dataclass(obj) and isinstance(obj, type)}
+    out.update(ReachPlan=ReachPlan, LocateResult=LocateResult)
+    return out
+
+
 def encode_value(v: Any) -> Any:
     from plc_ctrl.control.goals.kinds import KEEP_LOAD
 
@@ -68,19 +79,26 @@ def encode_value(v: Any) -> Any:
         return {"__type__": type(v).__name__, **{f.name: encode_value(getattr(v, f.name)) for f in dataclasses.fields(v)}}
     if isinstance(v, (list, tuple)):
         return [encode_value(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return {"__ndarray__": v.tolist(), "dtype": str(v.dtype)}
+    if isinstance(v, np.generic):
+        return v.item()
     return v
 
 
-def decode_value(v: Any) -> Any:
+def decode_value(v: Any, types: dict[str, type] | None = None) -> Any:
     from plc_ctrl.control.goals import kinds
 
+    types = types if types is not None else _recordable_types()
     if isinstance(v, list):
-        return tuple(decode_value(x) for x in v)
+        return tuple(decode_value(x, types) for x in v)
     if isinstance(v, dict):
         if v.get("__keep_load__"):
             return kinds.KEEP_LOAD
-        cls = getattr(kinds, v["__type__"])
-        return cls(**{k: decode_value(x) for k, x in v.items() if k != "__type__"})
+        if "__ndarray__" in v:
+            return np.array(v["__ndarray__"], dtype=v["dtype"])
+        cls = types[v["__type__"]]
+        return cls(**{k: decode_value(x, types) for k, x in v.items() if k != "__type__"})
     return v
 
 
@@ -187,32 +205,128 @@ def scene_update(cfg: Any, q_rad: dict[str, list[float]], uncertain: dict[str, l
 
 
 # ---------------------------------------------------------------------------------------------
-# the recorder
+# the recorder: a tap where the controller runs, a writer where there is time to write
 
 
-class _Writer(threading.Thread):
-    """Owns both files; takes queued tuples, formats and writes them."""
+def record_sample(session: Any, now_s: float) -> dict[str, Any]:
+    """What a recording keeps of the robot at one instant (the writer makes its topics of it)."""
+    from plc_ctrl.live import telemetry
 
-    def __init__(self, directory: Path, channel: str, cfg: Any):
+    c = session.controller
+    t = telemetry(session)
+    uncertain, reasons = c.estimate.uncertain_report()
+    return {"t": now_s, "state": c.state, "fault": c.fault_reason, "all_locked": c.all_locked(),
+            "q_rad": {k: list(v) for k, v in c.estimate.q_rad.items()}, "uncertain": uncertain, "reasons": reasons,
+            "tension_n": t["tension_n"], "tendon_mm": t["tendon_mm"],
+            "shaft_rad": {ch.name: round(c.shaft_angle(ch), 6) for ch in session.cfg.chains}}
+
+
+def session_body(session: Any, wall0: float, config_text: str | None = None) -> dict[str, Any]:
+    """``/plc/session``: what ``plc replay`` starts a fresh controller from."""
+    from plc_ctrl import __version__
+
+    s, c = session, session.controller
+    if config_text is None:
+        config_text = Path(s.cfg.path).read_text(encoding="utf-8")
+    return {"version": __version__, "robot": s.cfg.name, "config_path": str(s.cfg.path), "config_yaml": config_text,
+            "estimate": encode_estimate(c.estimate), "wall0": wall0, "period_s": s.cfg.period_s,
+            "clear_node_faults_at_start": s.opts.clear_node_faults_at_start,
+            "journal_required": c.journal_required, "ticks_before": c.stats["ticks"],
+            "plan_in_tick": c.plan_in_tick}
+
+
+def _frame_pairs(frames: list[Frame]) -> list[tuple[int, bytes]]:
+    return [(f.can_id, f.data) for f in frames]
+
+
+class RecordTap:
+    """A Session tap: every input and tick of ``session`` as items for ``sink`` — ``("session",
+    t, body)``, ``("input", t, body)``, ``("tick", t, k, rx, tx)`` (frames as (id, data) pairs),
+    ``("sample", t, sample)`` at ``telemetry_hz``, and, with ``events=True``, ``("event", t, e)``
+    from the session's log (in the daemon the events reach the writer their own way)."""
+
+    def __init__(self, session: Any, sink: Callable[[tuple], None], telemetry_hz: float = TELEMETRY_HZ,
+                 config_text: str | None = None, events: bool = True):
+        self.session = session
+        self.sink = sink
+        self.period_s = 1.0 / telemetry_hz
+        self.wall0 = time.time() - session.now_s
+        self._next_sample_s = -math.inf
+        self.attached = False
+        sink(("session", session.now_s, session_body(session, self.wall0, config_text)))
+        session.taps.append(self)
+        self._events = events and session.log is not None
+        if self._events:
+            session.log.listeners.append(self._on_event)
+        self.attached = True
+
+    def on_input(self, call: str, args: tuple) -> None:
+        s = self.session
+        self.sink(("input", s.now_s, {"before_tick": s.controller.stats["ticks"], "call": call,
+                                      "args": encode_value(list(args))}))
+
+    def on_tick(self, now_s: float, frames_in: list[Frame], frames_out: list[Frame]) -> None:
+        c = self.session.controller
+        self.sink(("tick", now_s, c.stats["ticks"], _frame_pairs(frames_in), _frame_pairs(frames_out)))
+        if now_s >= self._next_sample_s:
+            self._next_sample_s = now_s + self.period_s
+            self.sink(("sample", now_s, record_sample(self.session, now_s)))
+
+    def _on_event(self, e: dict[str, Any]) -> None:
+        self.sink(("event", e.get("t") or self.session.now_s, e))
+
+    def detach(self) -> None:
+        if not self.attached:
+            return
+        self.attached = False
+        s = self.session
+        if self in s.taps:
+            s.taps.remove(self)
+        if self._events and self._on_event in s.log.listeners:
+            s.log.listeners.remove(self._on_event)
+
+
+class RecordWriter(threading.Thread):
+    """Owns both files of ``directory``; takes the tap's items (``put``) and writes them."""
+
+    def __init__(self, directory: Path, cfg: Any, channel: str):
         super().__init__(name="plc-record-writer", daemon=True)
         import can
         from mcap.writer import Writer
 
+        from plc_ctrl import __version__
+
         self.cfg = cfg
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
         self.q: "queue.SimpleQueue[tuple | None]" = queue.SimpleQueue()
         self.can = can
         self.channel = channel
-        self.can_log = can.io.CanutilsLogWriter(str(directory / CAN_LOG), channel=channel)
-        self.stream = open(directory / TELEMETRY, "wb")
+        self.can_log = can.io.CanutilsLogWriter(str(self.directory / CAN_LOG), channel=channel)
+        self.stream = open(self.directory / TELEMETRY, "wb")
         self.mcap = Writer(self.stream)
-        from plc_ctrl import __version__
-
         self.mcap.start(profile="", library=f"plc-ctrl {__version__}")
         self.channels: dict[str, int] = {}
         for topic, (name, schema) in CHANNELS.items():
             sid = self.mcap.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
             self.channels[topic] = self.mcap.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self.errors: list[str] = []
+        self.wall0 = time.time()
+        self._scene: tuple | None = None
+        self._scene_s = -math.inf
+        self.closed = False
+        self.start()
+
+    def put(self, item: tuple) -> None:
+        self.q.put(item)
+
+    def close(self, timeout_s: float = 30.0) -> list[str]:
+        """Finish both files; the writer's errors, if any."""
+        if not self.closed:
+            self.closed = True
+            self.q.put(None)
+            self.join(timeout=timeout_s)
+        return self.errors
 
     def run(self) -> None:
         while True:
@@ -228,147 +342,66 @@ class _Writer(threading.Thread):
         self.mcap.finish()
         self.stream.close()
 
-    def _write(self, item: tuple) -> None:
-        kind = item[0]
-        if kind == "frames":
-            _, ts, frames, is_rx = item
-            for f in frames:
-                extended = f.can_id >= 1 << 29
-                self.can_log.on_message_received(self.can.Message(
-                    timestamp=ts, arbitration_id=f.can_id & 0x1FFFFFFF if extended else f.can_id, data=f.data,
-                    is_extended_id=extended, is_rx=is_rx, channel=self.channel))
-        elif kind == "scene":
-            _, t_ns, q_rad, uncertain = item
-            self._message("/plc/scene", t_ns, scene_update(self.cfg, q_rad, uncertain, t_ns))
-        else:  # "mcap": a message as it is
-            _, topic, t_ns, body = item
-            self._message(topic, t_ns, body)
+    def _ns(self, t_s: float) -> int:
+        return int(round((self.wall0 + t_s) * 1e9))
 
-    def _message(self, topic: str, t_ns: int, body: Any) -> None:
+    def _write(self, item: tuple) -> None:
+        kind, t = item[0], item[1]
+        if kind == "tick":
+            _, _, k, rx, tx = item
+            ts = self.wall0 + t
+            self._frames(ts, rx, True)
+            self._frames(ts, tx, False)
+            self._message("/plc/tick", t, {"t": t, "k": k, "rx": len(rx), "tx": len(tx)})
+        elif kind == "sample":
+            self._sample(t, item[2])
+        elif kind == "event":
+            self._message("/plc/events", t, item[2])
+        elif kind == "input":
+            self._message("/plc/input", t, item[2])
+        elif kind == "session":
+            self.wall0 = item[2]["wall0"]
+            self._message("/plc/session", t, item[2])
+
+    def _frames(self, ts: float, frames: list[tuple[int, bytes]], is_rx: bool) -> None:
+        for can_id, data in frames:
+            extended = can_id >= 1 << 29
+            self.can_log.on_message_received(self.can.Message(
+                timestamp=ts, arbitration_id=can_id & 0x1FFFFFFF if extended else can_id, data=data,
+                is_extended_id=extended, is_rx=is_rx, channel=self.channel))
+
+    def _sample(self, t: float, s: dict[str, Any]) -> None:
+        self._message("/plc/state", t, {"t": t, "state": s["state"], "fault": s["fault"], "all_locked": s["all_locked"]})
+        self._message("/plc/estimate", t, {"t": t, "chains": {
+            ch.name: {"q_deg": [round(math.degrees(q), 6) for q in s["q_rad"][ch.name]],
+                      "known": [j not in s["uncertain"][ch.name] for j in range(1, ch.n_joints + 1)],
+                      "uncertain": s["reasons"][ch.name]} for ch in self.cfg.chains}})
+        self._message("/plc/tension", t, {"t": t, "tension_n": s["tension_n"], "tendon_mm": s["tendon_mm"]})
+        self._message("/plc/shaft", t, {"t": t, "shaft_rad": s["shaft_rad"]})
+        scene = (tuple(tuple(q) for q in s["q_rad"].values()), tuple(tuple(j) for j in s["uncertain"].values()))
+        if scene != self._scene or t - self._scene_s >= SCENE_KEYFRAME_S:  # entities stay until replaced
+            self._scene, self._scene_s = scene, t
+            self._message("/plc/scene", t, scene_update(self.cfg, s["q_rad"], s["uncertain"], self._ns(t)))
+
+    def _message(self, topic: str, t_s: float, body: Any) -> None:
+        t_ns = self._ns(t_s)
         data = dumps_compact(body).encode()
         self.mcap.add_message(channel_id=self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
 
 
+def recording_channel(session: Any) -> str:
+    return session.opts.channel or ("vcan0" if session.opts.sim else "can0")
+
+
 class Recorder:
-    """Records ``session`` into ``directory`` from now on (before its first tick, for replay)."""
+    """Records ``session`` into ``directory`` from now on (before its first tick, for replay), in
+    this process: a tap and a writer thread."""
 
     def __init__(self, session: Any, directory: Path, telemetry_hz: float = TELEMETRY_HZ,
                  config_text: str | None = None):
-        self.session = session
-        self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        self.period_s = 1.0 / telemetry_hz
-        self.wall0 = time.time() - session.now_s
-        channel = session.opts.channel or ("vcan0" if session.opts.sim else "can0")
-        self._w = _Writer(self.directory, channel, session.cfg)
-        # the writer thread formats thousands of frames a second: when the loop wakes for a tick
-        # it must not wait the default 5 ms for the GIL (measured: p99 lateness 2-4 ms → 7-10 ms)
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
-        self._w.start()
-        self._next_sample_s = -math.inf
-        self._rx = self._tx = 0
-        self._acked: tuple | None = None
-        self._scene: tuple | None = None
-        self._scene_s = -math.inf
-        self._session_record(config_text)
-        self._tap_port(session.host_port)
-        self._tap_controller(session.controller)
-        session.hooks.append(self._on_tick)
-        if session.log is not None:
-            session.log.listeners.append(self._on_event)
-        self.closed = False
-
-    def _ns(self, t_s: float) -> int:
-        return int(round((self.wall0 + t_s) * 1e9))
-
-    def _put(self, topic: str, t_s: float, body: Any) -> None:
-        self._w.q.put(("mcap", topic, self._ns(t_s), body))
-
-    def _session_record(self, config_text: str | None) -> None:
-        from plc_ctrl import __version__
-
-        s, c = self.session, self.session.controller
-        if config_text is None:
-            config_text = Path(s.cfg.path).read_text(encoding="utf-8")
-        self._put("/plc/session", s.now_s, {
-            "version": __version__, "robot": s.cfg.name, "config_path": str(s.cfg.path), "config_yaml": config_text,
-            "estimate": encode_estimate(c.estimate), "wall0": self.wall0, "period_s": s.cfg.period_s,
-            "clear_node_faults_at_start": s.opts.clear_node_faults_at_start,
-            "journal_required": c.journal_required, "ticks_before": c.stats["ticks"]})
-
-    # -- taps --------------------------------------------------------------------------------
-    def _tap_port(self, port: Any) -> None:
-        send, recv_all = port.send, port.recv_all
-
-        def recorded_send(frames: list[Frame]) -> None:
-            self._tx += len(frames)
-            self._w.q.put(("frames", self.wall0 + self.session.now_s, list(frames), False))
-            send(frames)
-
-        def recorded_recv_all(*args: Any, **kwargs: Any) -> list[Frame]:
-            frames = recv_all(*args, **kwargs)
-            if frames:
-                self._rx += len(frames)
-                self._w.q.put(("frames", self.wall0 + self.session.now_s, list(frames), True))
-            return frames
-
-        port.send, port.recv_all = recorded_send, recorded_recv_all
-
-    def _tap_controller(self, controller: Any) -> None:
-        for name in CONTROLLER_INPUTS:
-            setattr(controller, name, self._recorded(controller, name, getattr(controller, name)))
-
-    def _recorded(self, controller: Any, name: str, call: Callable[..., Any]) -> Callable[..., Any]:
-        def recorded(*args: Any) -> Any:
-            if name == "ack_journal":  # every tick; it changes something only when its arguments do
-                if args == self._acked:
-                    return call(*args)
-                self._acked = args
-            self._put("/plc/input", self.session.now_s,
-                      {"before_tick": controller.stats["ticks"], "call": name, "args": encode_value(list(args))})
-            return call(*args)
-
-        return recorded
-
-    # -- per tick ----------------------------------------------------------------------------
-    def _on_tick(self, session: Any, now_s: float, frames_out: list[Frame]) -> None:
-        c = session.controller
-        self._put("/plc/tick", now_s, {"t": now_s, "k": c.stats["ticks"], "rx": self._rx, "tx": self._tx})
-        self._rx = self._tx = 0
-        if now_s >= self._next_sample_s:
-            self._next_sample_s = now_s + self.period_s
-            self._sample(session, now_s)
-
-    def _sample(self, session: Any, now_s: float) -> None:
-        from plc_ctrl.live import telemetry
-
-        c = session.controller
-        t = telemetry(session)
-        uncertain, reasons = c.estimate.uncertain_report()
-        self._put("/plc/state", now_s, {"t": now_s, "state": c.state, "fault": c.fault_reason,
-                                        "all_locked": c.all_locked()})
-        self._put("/plc/estimate", now_s, {"t": now_s, "chains": {
-            ch.name: {"q_deg": [round(math.degrees(q), 6) for q in c.estimate.q_rad[ch.name]],
-                      "known": [j not in uncertain[ch.name] for j in range(1, ch.n_joints + 1)],
-                      "uncertain": reasons[ch.name]} for ch in session.cfg.chains}})
-        self._put("/plc/tension", now_s, {"t": now_s, "tension_n": t["tension_n"], "tendon_mm": t["tendon_mm"]})
-        self._put("/plc/shaft", now_s, {"t": now_s, "shaft_rad": {ch.name: round(c.shaft_angle(ch), 6)
-                                                                  for ch in session.cfg.chains}})
-        scene = (tuple(tuple(q) for q in c.estimate.q_rad.values()), tuple(tuple(j) for j in uncertain.values()))
-        if scene != self._scene or now_s - self._scene_s >= SCENE_KEYFRAME_S:  # entities stay until replaced
-            self._scene, self._scene_s = scene, now_s
-            self._w.q.put(("scene", self._ns(now_s), {k: list(v) for k, v in c.estimate.q_rad.items()}, uncertain))
-
-    def _on_event(self, e: dict[str, Any]) -> None:
-        self._put("/plc/events", e.get("t") or self.session.now_s, e)
+        self.writer = RecordWriter(directory, session.cfg, recording_channel(session))
+        self.tap = RecordTap(session, self.writer.put, telemetry_hz, config_text)
 
     def close(self) -> list[str]:
-        """Finish both files; the writer's errors, if any."""
-        if self.closed:
-            return self._w.errors
-        self.closed = True
-        if self.session.log is not None and self._on_event in self.session.log.listeners:
-            self.session.log.listeners.remove(self._on_event)
-        self._w.q.put(None)
-        self._w.join(timeout=30.0)
-        return self._w.errors
+        self.tap.detach()
+        return self.writer.close()

@@ -1,0 +1,228 @@
+"""The service process: everything of plcd that is not the tick.
+
+Started by the control process (``service_link.py``) with one end of the channel. It serves the
+API (``plc_ctrl/api.py``), runs dry runs in a worker process with a time limit
+(``dryrun_worker.py``), writes the event log (``io/eventlog.py``) and the recording
+(``io/record.py``'s writer), and fans out events and telemetry to subscribers — all from what the
+control process sends it: per tick at most one packet of events, replies, ended submissions, a
+status snapshot, a telemetry sample and recording items. Its commands go back the same way and
+are answered between two ticks.
+
+Signals: SIGINT and SIGHUP are the control process's (a terminal's Ctrl-C or hang-up reaches the
+whole process group: plcd decides); SIGTERM ends this process cleanly; it also ends when the
+control process does (the channel closes; PR_SET_PDEATHSIG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import itertools
+import os
+import signal
+import socket
+import sys
+import time
+from typing import Any
+
+from .channel import Channel
+from .replies import ApiError
+
+
+class Service:
+    def __init__(self, channel: Channel):
+        self.channel = channel
+        self.hello: dict[str, Any] = {}
+        self.info: dict[str, Any] = {}
+        self.snapshot: dict[str, Any] | None = None
+        self.snapshot_version = 0
+        self.log_out: Any = None
+        self.recorder: Any = None
+        self.api: Any = None
+        self.dry_runner: Any = None
+        self._replies: dict[int, asyncio.Future] = {}
+        self._ids = itertools.count(1)
+        self._telemetry_hz = 0.0
+        self._done = asyncio.Event()
+        self._writer_on = False
+        self.lost_said: dict[str, int] = {}
+
+    # -- the link the API uses ------------------------------------------------------------------
+    async def command(self, op: str, **args: Any) -> dict[str, Any]:
+        rid = next(self._ids)
+        future = asyncio.get_running_loop().create_future()
+        self._replies[rid] = future
+        self._send({"commands": [(rid, op, args)]})
+        from plc_ctrl.api import COMMAND_TIMEOUT_S
+
+        try:
+            return await asyncio.wait_for(future, COMMAND_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            raise ApiError(f"the control process did not answer {op!r} within {COMMAND_TIMEOUT_S:g} s", "internal") from None
+        finally:
+            self._replies.pop(rid, None)
+
+    def set_telemetry_hz(self, hz: float) -> None:
+        if hz != self._telemetry_hz:
+            self._telemetry_hz = hz
+            self._send({"commands": [(None, "telemetry", {"hz": hz})]})
+
+    def log(self, event: str, level: str = "info", **fields: Any) -> None:
+        """An event of the service process's own, in the same log and streams as the tick's."""
+        t = self.snapshot["t"] if self.snapshot else 0.0
+        e = {"t": t, "ts": round(time.time(), 6), "event": event, "level": level, **fields}
+        self._events([e])
+
+    def _send(self, packet: dict[str, Any]) -> None:
+        self.channel.put(packet)
+        self._want_write()
+
+    def _want_write(self) -> None:
+        loop = asyncio.get_running_loop()
+        if self.channel.outbox and not self._writer_on:
+            loop.add_writer(self.channel.sock, self._flush)
+            self._writer_on = True
+
+    def _flush(self) -> None:
+        if self.channel.flush() or self.channel.closed:
+            asyncio.get_running_loop().remove_writer(self.channel.sock)
+            self._writer_on = False
+
+    # -- what the control process sends ---------------------------------------------------------
+    def _on_readable(self) -> None:
+        for packet in self.channel.recv(256):
+            self._dispatch(packet)
+        if self.channel.closed:
+            self._done.set()
+
+    def _dispatch(self, p: dict[str, Any]) -> None:
+        if "hello" in p:
+            self.hello = p["hello"]
+            self._setup()
+            asyncio.get_running_loop().create_task(self._start_api())
+        if "snapshot" in p:
+            self.snapshot = p["snapshot"]
+            self.snapshot_version += 1
+        if "events" in p:
+            self._events(p["events"])
+        for rid, reply in p.get("replies", ()):
+            future = self._replies.get(rid)
+            if future is not None and not future.done():
+                future.set_result(reply)
+        if "outcomes" in p and self.api is not None:
+            self.api.on_outcomes(p["outcomes"])
+        if "sample" in p and self.api is not None:
+            self.api.on_sample(p["sample"])
+        if "record" in p and self.recorder is not None:
+            for item in p["record"]:
+                self.recorder.put(item)
+        if "dropped" in p:
+            self._said_lost(p["dropped"])
+        if p.get("reopen_log") and self.log_out is not None:
+            self.log_out.reopen()
+        if p.get("bye"):
+            self._done.set()
+
+    def _events(self, events: list[dict[str, Any]]) -> None:
+        if self.log_out is not None:
+            for e in events:
+                self.log_out.write(e)
+        if self.api is not None:
+            self.api.on_events(events)
+        if self.recorder is not None:
+            for e in events:
+                self.recorder.put(("event", e.get("t") or 0.0, e))
+
+    def _said_lost(self, dropped: dict[str, int]) -> None:
+        new = {k: n - self.lost_said.get(k, 0) for k, n in dropped.items() if n > self.lost_said.get(k, 0)}
+        if new:
+            self.lost_said.update(dropped)
+            self.log("service_fell_behind", level="warning", lost=new,
+                     why="the control process dropped what this process did not read in time")
+
+    # -- life -----------------------------------------------------------------------------------
+    def _setup(self) -> None:
+        """The log, the recording and the dry runner, before the packets that follow the hello."""
+        from pathlib import Path
+
+        from plc_ctrl.io.eventlog import EventLog
+
+        from .dryrun_worker import DryRunner
+
+        h = self.hello
+        if h.get("cpus") and hasattr(os, "sched_setaffinity"):
+            try:  # off the control loop's CPU, when plcd --cpu pinned it
+                os.sched_setaffinity(0, set(h["cpus"]))
+            except OSError:
+                pass
+        self.info = {"robot": h["robot"], "config_path": h["config_path"], "control_pid": h["control_pid"],
+                     "control_rate_hz": h["control_rate_hz"]}
+        self.log_out = EventLog(Path(h["log_path"]) if h["log_path"] else None, h["log_level"])
+        if h.get("record_dir"):
+            from plc_ctrl.config import parse_config
+            from plc_ctrl.io.record import RecordWriter
+            from plc_ctrl.reader import parse_yaml
+
+            cfg = parse_config(parse_yaml(h["config_text"], h["config_path"]), h["config_path"])
+            self.recorder = RecordWriter(Path(h["record_dir"]), cfg, h["record_channel"])
+        if h.get("recording_lost"):
+            self.log("recording_ended", level="warning", record_dir=h["recording_lost"],
+                     why="the service process that wrote it ended; a recording is not continued by another")
+        self.dry_runner = DryRunner(h["config_path"], h["config_text"], h["dry_run_limit_s"])
+
+    async def _start_api(self) -> None:
+        from pathlib import Path
+
+        h = self.hello
+        if h.get("socket"):
+            from plc_ctrl.api import ApiServer
+
+            self.api = ApiServer(self, Path(h["socket"]), allowed_uid=h.get("uid"), **h.get("api", {}))
+            await self.api.start()
+            await self.dry_runner.start()  # warm, before the first submit
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        loop.add_reader(self.channel.sock, self._on_readable)
+        loop.add_signal_handler(signal.SIGTERM, self._done.set)
+        await self._done.wait()
+        loop.remove_reader(self.channel.sock)
+        await self._close()
+        return 0
+
+    async def _close(self) -> None:
+        if self.api is not None:
+            await self.api.close()
+        if self.dry_runner is not None:
+            await self.dry_runner.close()
+        if self.recorder is not None:
+            for problem in self.recorder.close():
+                print(f"plcd: --record {self.hello.get('record_dir')}: {problem}", file=sys.stderr)
+        if self.log_out is not None:
+            self.log_out.close()
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="plcd-service", description="plcd's service process (started by plcd)")
+    p.add_argument("--channel-fd", type=int, required=True)
+    args = p.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    _die_with_parent()
+    sock = socket.socket(fileno=args.channel_fd)
+    if os.getppid() == 1:
+        return 0  # the control process is already gone
+    return asyncio.run(Service(Channel(sock)).run())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
