@@ -52,6 +52,8 @@ REQUESTS_PER_TURN = 8  # served on one connection before the other connections g
 MAX_WAITS = 64  # pending waits on one connection
 IDLE_TIMEOUT_S = 60.0  # a connection silent this long (no subscription, no wait) is closed
 COMMAND_TIMEOUT_S = 10.0  # the control process answers between two ticks; this is for one that is gone
+FRESH_S = 0.02  # a status may show the robot this long ago
+ENDED_KEPT = 64
 SOCKET_CHECK_S = 1.0  # how often the socket file is checked (re-created if it vanished)
 LEVELS = ("debug", "info", "warning", "error")
 OPS = ("status", "submit", "wait", "stop", "clear", "estop", "set_estimate", "locate", "subscribe", "version")
@@ -221,7 +223,8 @@ _dumps = dumps_compact
 
 class ApiServer:
     """Serves the API at ``path`` for the robot behind ``link``: ``link.snapshot`` (the newest
-    status from the control process, or None before the first), ``link.snapshot_version``,
+    status from the control process, or None before the first), ``link.snapshot_version`` and
+    ``link.snapshot_at`` (when it came, time.monotonic()),
     ``await link.command(op, **args)`` (the control process's reply dict), ``link.dry_run(request,
     task_name)`` (a DryRunner's ``run``), ``link.set_telemetry_hz(hz)``, ``link.log(event, **fields)``,
     and ``link.info`` (robot, config, pids, control rate). The service process feeds it the
@@ -249,9 +252,11 @@ class ApiServer:
         self._server: asyncio.AbstractServer | None = None
         self._inode: int | None = None
         self._waiters: dict[int, list[asyncio.Future]] = {}
+        self._ended: dict[int, dict[str, Any]] = {}  # the newest ended submissions, for a wait that comes late
         self._handlers: set[asyncio.Task] = set()
         self._status: tuple[Any, str] | None = None
         self._watch: asyncio.Task | None = None
+        self._asking: asyncio.Task | None = None
 
     # -- life ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -390,6 +395,7 @@ class ApiServer:
                 return
             if op == "status":  # the one op clients poll: its text is built once a snapshot
                 r.finish()
+                await self._fresh_snapshot()
                 client.send_text(f'{{"id":{json.dumps(rid)},"ok":true,"result":{self._status_text()}}}\n')
                 return
             result = getattr(self, f"_op_{op}")(client, r)
@@ -419,6 +425,18 @@ class ApiServer:
                 "dbc_hash": dbc_hash(), "robot": info["robot"], "config": info["config_path"],
                 "pid": info["control_pid"], "service_pid": os.getpid(),
                 "control_socket": str(control_socket_path(self.path))}
+
+    async def _fresh_snapshot(self) -> None:
+        """A snapshot no older than FRESH_S: asked of the control process when the newest is older,
+        one request at a time however many clients ask meanwhile."""
+        if self.link.snapshot is not None and time.monotonic() - self.link.snapshot_at <= FRESH_S:
+            return
+        if self._asking is None or self._asking.done():
+            self._asking = asyncio.get_running_loop().create_task(self.link.command("snapshot"))
+        try:
+            await asyncio.shield(self._asking)
+        except ApiError:
+            pass  # the newest there is will do; _snapshot says if there is none
 
     def _snapshot(self) -> dict[str, Any]:
         snap = self.link.snapshot
@@ -484,6 +502,7 @@ class ApiServer:
     async def _submit(self, data: Any, where: str, path: str | None) -> dict[str, Any]:
         """Dry-run from the estimate of the newest snapshot (in the worker, with its time limit),
         then queued by the control process if the robot can take it and the estimate still holds."""
+        await self._fresh_snapshot()
         snap = self._snapshot()
         if snap["refuse_submit"] is not None:
             raise ApiError(snap["refuse_submit"]["error"], snap["refuse_submit"]["code"])
@@ -509,6 +528,8 @@ class ApiServer:
     async def _wait(self, client: _Client, rid: Any, n: int) -> None:
         try:
             out = await self._command("wait", submission=n)
+            if out.get("pending") and n in self._ended:  # it ended in the tick that answered
+                out = self._ended[n]
             if out.get("pending"):
                 future = asyncio.get_running_loop().create_future()
                 self._waiters.setdefault(n, []).append(future)
@@ -528,6 +549,9 @@ class ApiServer:
 
     def on_outcomes(self, outcomes: list[tuple[int, dict[str, Any]]]) -> None:
         for n, out in outcomes:
+            self._ended[n] = out
+            while len(self._ended) > ENDED_KEPT:
+                del self._ended[next(iter(self._ended))]
             for f in self._waiters.pop(n, []):
                 if not f.done():
                     f.set_result(out)

@@ -287,6 +287,12 @@ class LocalLink:
         self.snapshot_version += 1
         return self.endpoint.snapshot()
 
+    @property
+    def snapshot_at(self) -> float:
+        import time
+
+        return time.monotonic()  # (made for each ask: always fresh)
+
     async def command(self, op: str, **args) -> dict:
         return self.endpoint.handle(op, args)
 

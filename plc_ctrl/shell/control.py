@@ -150,9 +150,9 @@ class ControlLoop:
         if not self.timing.marked and c.top_state in ("IDLE", "EXECUTING"):
             self.timing.mark()  # the handshake is done: what follows is the loop at work
         go_on = self._go_on(now_s)
-        if self.service is not None:
-            self.service.publish(self._packet())
         mono = time.monotonic()
+        if self.service is not None:
+            self.service.publish(self._packet(), mono)
         if mono >= self._next_path_check:
             self._next_path_check = mono + PATH_CHECK_EVERY_S
             if self.control_socket is not None:

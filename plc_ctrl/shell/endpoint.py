@@ -25,8 +25,9 @@ from plc_ctrl.live import node_health, telemetry
 from .replies import ApiError, refusal
 from .submissions import GoalBook
 
-SNAPSHOT_HZ = 20.0
+SNAPSHOT_HZ = 2.0  # unasked; a client's status asks for a fresh one (at most one a tick, however many ask)
 LOOP_WINDOW = 1250  # ticks the status's loop timing covers (5 s at 250 Hz)
+LOOP_REPORT_EVERY_S = 0.25  # its percentiles are recomputed at most this often
 PRIVATE = ("estimate", "estimate_key", "refuse_submit")  # snapshot keys for the service, not its clients
 
 
@@ -154,6 +155,9 @@ class ControlEndpoint:
     def _op_status(self) -> dict[str, Any]:
         return self.public(self.snapshot())
 
+    def _op_snapshot(self) -> dict[str, Any]:
+        return {}  # (a fresh snapshot goes with the reply: handle asks for one)
+
     def check_can_submit(self) -> None:
         c = self.c
         if c.stop_requested or c.top_state in ("STOPPING", "STOPPED"):
@@ -202,17 +206,21 @@ class ControlEndpoint:
         t = self.timing
         if t is None:
             return None
+        now = self.session.now_s
+        if self._loop_cache is None or now - self._loop_cache[0] >= LOOP_REPORT_EVERY_S or not self._loop_cache[1]["lateness"]:
+            def ms(part: str) -> dict[str, float]:
+                a = t.recent_s(part, LOOP_WINDOW)
+                if not a.size:
+                    return {}
+                k50, k99 = (a.size - 1) // 2, (99 * (a.size - 1)) // 100  # nearest ranks below: one partition
+                p = np.partition(a, (k50, k99, a.size - 1))
+                return {"p50_ms": round(float(p[k50]) * 1e3, 3), "p99_ms": round(float(p[k99]) * 1e3, 3),
+                        "max_ms": round(float(p[-1]) * 1e3, 3)}
 
-        def ms(part: str) -> dict[str, float]:
-            a = t.recent_s(part, LOOP_WINDOW) * 1e3
-            return {} if not a.size else {"p50_ms": round(float(np.percentile(a, 50)), 3),
-                                          "p99_ms": round(float(np.percentile(a, 99)), 3),
-                                          "max_ms": round(float(a.max()), 3)}
-
-        return {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, t.ticks),
-                "lateness": ms("lateness"), "compute": ms("compute"), "ticks": t.ticks, "overruns": t.overruns,
-                "skipped_ticks": t.skipped_ticks, "longest_stall_ms": round(t.longest_stall_s * 1e3, 3),
-                "gc": t.gc.report() if t.gc is not None else None}
+            self._loop_cache = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, t.ticks),
+                                      "lateness": ms("lateness"), "compute": ms("compute")})
+        return {**self._loop_cache[1], "ticks": t.ticks, "overruns": t.overruns, "skipped_ticks": t.skipped_ticks,
+                "longest_stall_ms": round(t.longest_stall_s * 1e3, 3), "gc": t.gc.report() if t.gc is not None else None}
 
     def packet(self, events: list[dict[str, Any]]) -> dict[str, Any] | None:
         """This tick's packet for the service process, or None when there is nothing to say."""

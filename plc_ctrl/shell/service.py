@@ -36,6 +36,7 @@ class Service:
         self.info: dict[str, Any] = {}
         self.snapshot: dict[str, Any] | None = None
         self.snapshot_version = 0
+        self.snapshot_at = 0.0
         self.log_out: Any = None
         self.recorder: Any = None
         self.api: Any = None
@@ -103,6 +104,7 @@ class Service:
         if "snapshot" in p:
             self.snapshot = p["snapshot"]
             self.snapshot_version += 1
+            self.snapshot_at = time.monotonic()
         if "events" in p:
             self._events(p["events"])
         for rid, reply in p.get("replies", ()):

@@ -19,6 +19,8 @@ from typing import Any
 from .channel import Channel, channel_pair
 
 COMMANDS_PER_TICK = 16
+FLUSH_EVERY_S = 0.01
+LISTS = ("events", "replies", "outcomes", "record")
 RESTART_BACKOFF_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
 STOP_TIMEOUT_S = 10.0
 
@@ -32,6 +34,8 @@ class ServiceLink:
         self.starts = 0
         self.deaths: list[str] = []
         self._restart_at: float | None = None
+        self._pending: dict[str, Any] = {}
+        self._flush_due = 0.0
 
     def start(self) -> None:
         mine, theirs = channel_pair()
@@ -63,16 +67,32 @@ class ServiceLink:
             for rid, op, args in packet.get("commands", ()):
                 endpoint.reply_later(rid, endpoint.handle(op, args))
 
-    def publish(self, packet: dict[str, Any] | None) -> None:
+    def publish(self, packet: dict[str, Any] | None, now_mono: float) -> None:
+        """Queue the tick's packet. What is not urgent (events, telemetry, the recording) is held
+        and sent every FLUSH_EVERY_S: a send per tick cost the control process a syscall and a
+        wake-up of the other process 500 times a second. Replies and ended submissions go at once."""
         ch = self.channel
         if ch is None:
             return
         if packet is not None:
-            if ch.dropped["packets"] and not packet.get("dropped"):
-                packet["dropped"] = dict(ch.dropped)
-            ch.put(packet)
+            self._merge(packet)
+        pending = self._pending
+        if pending and ("replies" in pending or "outcomes" in pending or now_mono >= self._flush_due):
+            if ch.dropped["packets"]:
+                pending["dropped"] = dict(ch.dropped)
+            self._pending = {}
+            self._flush_due = now_mono + FLUSH_EVERY_S
+            ch.put(pending)
         elif ch.outbox:
             ch.flush()
+
+    def _merge(self, packet: dict[str, Any]) -> None:
+        pending = self._pending
+        for key, value in packet.items():
+            if key in LISTS and key in pending:
+                pending[key].extend(value)
+            else:
+                pending[key] = value  # the newest snapshot and sample replace the older ones
 
     def tend(self, now_mono: float) -> None:
         """Notice a dead service process and start another when its backoff has passed (cheap;
@@ -114,7 +134,10 @@ class ServiceLink:
             return
         ch = self.channel
         if final is not None:
-            ch.put(final)
+            self._merge(final)
+        if self._pending:
+            ch.put(self._pending)
+            self._pending = {}
         ch.put({"bye": True})
         deadline = time.monotonic() + STOP_TIMEOUT_S
         while not ch.flush() and not ch.closed and time.monotonic() < deadline and self.proc.poll() is None:
