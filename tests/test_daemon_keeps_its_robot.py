@@ -320,3 +320,40 @@ def test_plc_sim_robot_alone_is_driven_as_hardware_is(tmp_path):
         out, _ = sim.communicate(timeout=30)
     report = json.loads(out.splitlines()[-1])
     assert report["q_deg"]["arm"] == pytest.approx([36.0, 72.0, 0.0, 288.0, 144.0], abs=1e-6)
+
+
+def test_a_host_stall_is_named_by_the_controller_from_its_own_clock_alone():
+    """Deterministic: the gap between two ticks' times is what the controller sees of a stall."""
+    from plc_ctrl.config import load_config
+    from plc_ctrl.runtime import Session, SessionOptions
+
+    class Log:
+        def __init__(self):
+            self.events = []
+
+        def emit(self, e):
+            self.events.append(e)
+
+    cfg = load_config(ARM)
+    log = Log()
+    s = Session(cfg, SessionOptions(log=log))
+    try:
+        k = 0
+        while s.controller.state != "IDLE":
+            s.tick(k * cfg.period_s)
+            k += 1
+        t = k * cfg.period_s + 0.6  # the host stopped for 0.6 s; the nodes did not
+        for i in range(200):
+            s.tick(t + i * cfg.period_s)
+            if s.controller.state == "FAULT":
+                break
+        events = [e for e in log.events if e["event"] in ("host_stall", "fault")]
+        assert [e["event"] for e in events] == ["host_stall", "fault"]
+        assert events[0]["no_tick_ms"] == pytest.approx(604.0, abs=0.1)
+        assert s.controller.state == "FAULT"
+        reason = s.controller.fault_reason
+        assert "WATCHDOG" in reason and reason.endswith(
+            f"— after a host stall: no control tick for 604.0 ms (t={(k - 1) * cfg.period_s:.3f}–{t:.3f} s; "
+            f"the nodes' watchdogs trip at 100 ms)")
+    finally:
+        s.close()

@@ -269,7 +269,7 @@ def test_plcd_says_ready_after_the_handshake_and_feeds_the_watchdog(tmp_path):
 def test_the_systemd_unit_is_complete():
     unit = (ROOT / "tools" / "plcd.service").read_text()
     for line in ("Type=notify", "Restart=on-failure", "WatchdogSec=", "StateDirectory=plcd", "StateDirectoryMode=0700",
-                 "NotifyAccess=main"):
+                 "NotifyAccess=main", "KillMode=mixed", "LimitRTPRIO=40", "LimitMEMLOCK=infinity"):
         assert line in unit
     exec_start = next(x for x in unit.splitlines() if x.startswith("ExecStart="))
     assert "--state-dir /var/lib/plcd" in exec_start
