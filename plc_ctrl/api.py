@@ -26,6 +26,7 @@ another uid (SO_PEERCRED) is refused.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import socket
@@ -54,6 +55,7 @@ IDLE_TIMEOUT_S = 60.0  # a connection silent this long (no subscription, no wait
 COMMAND_TIMEOUT_S = 10.0  # the control process answers between two ticks; this is for one that is gone
 FRESH_S = 0.02  # a status may show the robot this long ago
 ENDED_KEPT = 64
+GOALS_PER_PACKET = 100  # a submission's goals cross to the control process at most this many a tick
 SOCKET_CHECK_S = 1.0  # how often the socket file is checked (re-created if it vanished)
 LEVELS = ("debug", "info", "warning", "error")
 OPS = ("status", "submit", "wait", "stop", "clear", "estop", "set_estimate", "locate", "subscribe", "version")
@@ -257,6 +259,7 @@ class ApiServer:
         self._status: tuple[Any, str] | None = None
         self._watch: asyncio.Task | None = None
         self._asking: asyncio.Task | None = None
+        self._stages = itertools.count(1)
 
     # -- life ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -290,7 +293,15 @@ class ApiServer:
             except FileNotFoundError:
                 pass
             old = self._server
-            await self._listen()
+            try:
+                await self._listen()
+            except OSError as e:  # (its directory gone too): tried again in a second
+                if not lost_said:
+                    lost_said = True
+                    self.link.log("api_socket_lost", level="error", path=str(self.path),
+                                  why=f"cannot make it again ({e.strerror or e}); plc estop and stop still reach "
+                                      f"the control socket if it is there")
+                continue
             if old is not None:
                 old.close()  # (its connections go on)
             self.recreated += 1
@@ -308,7 +319,7 @@ class ApiServer:
                     f.set_exception(ApiError(why, "state"))
         await asyncio.sleep(0)
         for client in list(self.clients):
-            client.close()
+            client.close(abort=True)  # (never waits on a reader that does not read)
         if self._handlers:  # each sees its connection end, and returns
             await asyncio.wait(list(self._handlers), timeout=1.0)
         try:
@@ -511,7 +522,11 @@ class ApiServer:
             raise ApiError(f"busy: the dry run of {runner.running} is in progress: submit when it ends", "busy")
         name = repr(where) if path is not None or where != "request" else "the request"
         task = await runner.run({"data": data, "where": where, "path": path, "estimate": snap["estimate"]}, name)
-        queued = await self._command("submit", goals=task["goals"], task=task["name"],
+        goals, stage = task["goals"], next(self._stages)
+        for i in range(0, max(0, len(goals) - GOALS_PER_PACKET), GOALS_PER_PACKET):  # in parts: see endpoint
+            await self._command("stage", stage=stage, goals=goals[i:i + GOALS_PER_PACKET])
+        last = goals[len(goals) - (len(goals) - 1) % GOALS_PER_PACKET - 1:] if goals else []
+        queued = await self._command("submit", goals=last, stage=stage, task=task["name"],
                                      estimate_key=snap["estimate_key"])
         return {"submission": queued["submission"], "task": task["name"], "goals": queued["goals"],
                 "joint_moves": task["joint_moves"], "plan": task["plan"]}

@@ -23,6 +23,7 @@ from typing import Any, Iterator
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 SOCKET_ENV = "PLCD_SOCKET"
+STATUS_API_TIMEOUT_S = 2.0  # a status the API does not give by then comes from the control socket
 
 
 class ClientError(Exception):
@@ -103,9 +104,14 @@ def control_call(api_socket: Path, op: str, timeout_s: float | None) -> dict[str
     0.2 s until answered (a datagram may find the queue full) or the timeout; ClientError if not."""
     import time
 
+    import stat
+
     path = control_socket_path(api_socket)
-    if not path.exists():
-        raise ClientError(f"no control socket at {path}")
+    try:
+        if not stat.S_ISSOCK(os.stat(path).st_mode):
+            raise ClientError(f"{path} is not a socket")
+    except OSError:
+        raise ClientError(f"no control socket at {path}") from None
     rid = f"{os.getpid()}-{time.monotonic_ns()}"
     request = json.dumps({"id": rid, "op": op}).encode()
     deadline = time.monotonic() + (timeout_s if timeout_s is not None else 10.0)
@@ -114,9 +120,10 @@ def control_call(api_socket: Path, op: str, timeout_s: float | None) -> dict[str
         while True:
             try:
                 s.sendto(request, str(path))
-            except (BlockingIOError, ConnectionRefusedError, FileNotFoundError) as e:
-                if isinstance(e, (ConnectionRefusedError, FileNotFoundError)):
-                    raise ClientError(f"nobody answers at {path} (is plcd running?)") from None
+            except BlockingIOError:
+                pass  # its queue is full this moment: asked again below
+            except OSError:
+                raise ClientError(f"nobody answers at {path} (is plcd running?)") from None
             s.settimeout(max(0.01, min(0.2, deadline - time.monotonic())))
             try:
                 while True:
@@ -146,7 +153,8 @@ def _run(args: argparse.Namespace) -> int:
             done = _by_control_socket(args)
             if done is not None:
                 return done
-        conn = Connection(_socket_of(args), args.timeout_s)
+        conn = Connection(_socket_of(args), min(args.timeout_s or STATUS_API_TIMEOUT_S, STATUS_API_TIMEOUT_S)
+                          if args.command == "status" else args.timeout_s)
     except ClientError as e:
         if args.command == "status" and e.code != EXIT_USAGE:
             try:
@@ -191,13 +199,16 @@ def _quiet_stdout(code: int) -> int:
 
 
 def _by_control_socket(args: argparse.Namespace) -> int | None:
-    """estop and stop through the control socket (None: there is none, use the API)."""
+    """estop and stop through the control socket; None where it does not answer (then the API:
+    an older plcd, or a control socket someone removed)."""
     if args.command == "status":
         return None
-    path = _socket_of(args)
-    if not control_socket_path(path).exists():
+    try:
+        r = control_call(_socket_of(args), args.command, min(args.timeout_s or 2.0, 2.0))
+    except ClientError as e:
+        if e.code == EXIT_USAGE:
+            raise
         return None
-    r = control_call(path, args.command, args.timeout_s)
     _print(args, r, f"{args.command}: ok (state {r['state']})")
     return EXIT_OK
 
@@ -268,7 +279,12 @@ def _wait(conn: Connection, args: argparse.Namespace) -> int:
 
 
 def _wait_for(conn: Connection, args: argparse.Namespace, n: int) -> int:
-    out = conn.call("wait", timeout_s=None, submission=n)
+    try:
+        out = conn.call("wait", timeout_s=None, submission=n)
+    except ClientError as e:
+        if "closed the connection" in str(e):  # the service process ended: the task goes on
+            raise ClientError(f"{e}: submission {n} goes on; `plc wait {n}` once plcd answers again") from None
+        raise
     lines = [f"submission {n}: " + ("every goal done" if out["ok"] else "not every goal done")]
     for g in out["goals"]:
         lines.append(f"  {g['where']} {g['kind']}: {g['outcome']}" + (f": {g['error']}" if g.get("error") else ""))

@@ -259,6 +259,8 @@ def _run(args: argparse.Namespace, argv: list[str] | None, signals: Signals, cfg
             from plc_ctrl.shell.simproc import SimProcess
 
             sim_proc = SimProcess(args.config, scenario_path=args.scenario, q_rad=start.q_rad).start()
+        if not lockstep:
+            signals.defer()  # before any thread starts: the loop takes them once a tick
         # real time keeps python-can's virtual bus even with the simulator: the stack hardware uses
         session = Session(cfg, SessionOptions(
             sim=args.sim and sim_proc is None, interface=sim_proc.interface if sim_proc else (args.interface or "virtual"),
@@ -293,7 +295,8 @@ def _run(args: argparse.Namespace, argv: list[str] | None, signals: Signals, cfg
             if limit_hit:
                 result["notes"].append(f"time limit reached: --max-sim-s {args.max_sim_s:g} s of simulated time")
         else:
-            result = _run_realtime(args, session, cfg, config_text, log_path, task, signals)
+            result = _run_realtime(args, session, cfg, config_text, log_path, task, signals,
+                                   sim_proc.watch if sim_proc is not None else None)
             if sim_proc is not None:
                 result.update(sim_proc.finish())
                 sim_proc = None
@@ -336,7 +339,7 @@ def _close_early(log: Any, sim_proc: Any) -> None:
 
 
 def _run_realtime(args: argparse.Namespace, session: Session, cfg: Any, config_text: str, log_path: Path | None,
-                  task: Task | None, signals: Signals) -> dict[str, Any]:
+                  task: Task | None, signals: Signals, on_second: Any = None) -> dict[str, Any]:
     from plc_ctrl.io.record import recording_channel
     from plc_ctrl.shell.control import RealtimeOptions, default_service_spec, run_realtime
     from plc_ctrl.shell.controlsock import control_socket_path
@@ -347,7 +350,7 @@ def _run_realtime(args: argparse.Namespace, session: Session, cfg: Any, config_t
                                 record_channel=recording_channel(session), dry_run_limit_s=args.dry_run_limit_s,
                                 api={"idle_timeout_s": args.idle_timeout_s})
     opts = RealtimeOptions(duration_s=args.duration_s, exit_when_idle=task is not None,
-                           goals=list(task.goals) if task else [],
+                           goals=list(task.goals) if task else [], on_second=on_second,
                            rt=RealtimeRequest(rt=args.rt, cpu=args.cpu, priority=cfg.realtime.priority), service=spec,
                            control_socket=control_socket_path(socket_path) if socket_path is not None else None)
     loop = run_realtime(session, opts, signals)

@@ -1,5 +1,6 @@
 """The ``plcd`` command: signals handled first, the daemon imported after (its imports take a
-good fraction of a second, and a SIGINT or SIGUSR1 in that window must not kill it)."""
+good fraction of a second, and a SIGINT or SIGUSR1 in that window must not kill it); handled to
+the end (a late Ctrl-C must not turn a clean stop's exit status into death by signal)."""
 
 from __future__ import annotations
 
@@ -10,13 +11,10 @@ from plc_ctrl.signals import Signals
 
 def main(argv: list[str] | None = None) -> int:
     signals = Signals()
-    signals.install()
-    try:
-        from plc_ctrl import daemon
+    signals.install()  # kept to the end: a signal while the process exits must not change its exit status
+    from plc_ctrl import daemon
 
-        return daemon.run(argv, signals)
-    finally:
-        signals.restore()
+    return daemon.run(argv, signals)
 
 
 if __name__ == "__main__":

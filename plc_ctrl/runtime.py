@@ -151,7 +151,16 @@ class Session:
     # -- inputs (between ticks) ------------------------------------------------------------------
     def _input(self, call: str, *args: Any) -> None:
         for tap in self.taps:
-            tap.on_input(call, args)
+            try:
+                tap.on_input(call, args)
+            except Exception as e:
+                self._tap_failed(tap, e)
+
+    def _tap_failed(self, tap: Any, e: Exception) -> None:
+        if tap in self.taps:
+            self.taps.remove(tap)
+        self._log({"t": round(self.now_s, 6), "event": "tap_failed", "level": "error", "tap": type(tap).__name__,
+                   "error": f"{type(e).__name__}: {e}", "why": "it hears no more of this session"})
 
     def submit(self, goals: list[Goal]) -> None:
         self._input("submit", goals)
@@ -193,7 +202,10 @@ class Session:
         frames_out = self.controller.step(now_s, frames_in)
         self.host_port.send(frames_out)
         for tap in self.taps:
-            tap.on_tick(now_s, frames_in, frames_out)
+            try:
+                tap.on_tick(now_s, frames_in, frames_out)
+            except Exception as e:  # a recording that fails must not cost the journal its record
+                self._tap_failed(tap, e)
         self._write_journal()
         events = self.controller.drain_events()
         if events:

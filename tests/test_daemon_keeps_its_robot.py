@@ -83,7 +83,7 @@ def test_a_dry_run_past_its_limit_is_stopped_and_costly_ones_never_touch_the_tic
     try:
         api = d.api()
         d.wait_state(api, "IDLE")
-        task = _many_reaches(tmp_path, 3000)
+        task = _many_reaches(tmp_path, 1000)  # (a task has at most 1000 steps)
         for _ in range(3):  # one after another
             r = api.ask("submit", path=str(task))
             assert r["ok"] is False and r["code"] == "bad_request"
@@ -93,6 +93,9 @@ def test_a_dry_run_past_its_limit_is_stopped_and_costly_ones_never_touch_the_tic
         ok = api.result("submit", steps=[{"move_joint": {"joint": 2, "q_deg": 36}}])  # a fresh worker
         assert api.result("wait", submission=ok["submission"])["ok"]
         healthy(api)
+        long = _many_reaches(tmp_path, 1001)
+        r = api.ask("submit", path=str(long))
+        assert r["error"] == f"{long}: steps: at most 1000 steps in a task, got 1001: split it into several"
     finally:
         d.kill()
 
@@ -181,8 +184,7 @@ def test_a_deleted_socket_file_is_made_again_and_said(plcd):
     assert fresh.result("status")["state"] == "IDLE"
     assert client.main(["estop", "--socket", str(plcd.sock)]) == 0
     plcd.wait_state(fresh, "FAULT")
-    logged = [json.loads(x)["event"] for x in (plcd.state_dir / "events.jsonl").read_text().splitlines()]
-    assert "api_socket_recreated" in logged and "control_socket_recreated" in logged
+    until(lambda: {"api_socket_recreated", "control_socket_recreated"} <= _logged_events(plcd))
 
 
 def test_sighup_mid_move_reopens_the_log_and_the_move_ends_on_its_tooth(plcd):
@@ -212,8 +214,11 @@ def test_a_stalled_host_says_so_in_the_fault_it_caused(plcd):
     assert " — after a host stall: no control tick for " in s["fault"]
     stall_ms = float(s["fault"].split("no control tick for ")[1].split(" ms")[0])
     assert stall_ms >= 500.0 and "the nodes' watchdogs trip at 100 ms" in s["fault"]
-    logged = [json.loads(x) for x in (plcd.state_dir / "events.jsonl").read_text().splitlines()]
-    assert any(e["event"] == "host_stall" and e["no_tick_ms"] >= 500.0 for e in logged)
+    def stall_logged():
+        logged = [json.loads(x) for x in (plcd.state_dir / "events.jsonl").read_text().splitlines()]
+        return any(e["event"] == "host_stall" and e["no_tick_ms"] >= 500.0 for e in logged)
+
+    until(stall_logged)  # (the service process writes the log a moment later)
 
 
 def test_the_state_directory_keeps_its_files_to_plcds_user(plcd):
@@ -235,8 +240,11 @@ def test_a_killed_service_process_is_started_again_and_estop_never_waits_for_it(
     fresh = until(lambda: _connect(plcd.sock), timeout_s=WAIT_S)
     assert fresh.result("version")["service_pid"] != service_pid
     assert plcd.wait_state(fresh, "FAULT")["fault"] == "e-stop requested"
-    logged = [json.loads(x)["event"] for x in (plcd.state_dir / "events.jsonl").read_text().splitlines()]
-    assert "service_process_ended" in logged and "service_process_started" in logged
+    until(lambda: {"service_process_ended", "service_process_started"} <= _logged_events(plcd))
+
+
+def _logged_events(plcd) -> set[str]:
+    return {json.loads(x)["event"] for x in (plcd.state_dir / "events.jsonl").read_text().splitlines()}
 
 
 def _connect(path: Path) -> Api | None:
@@ -357,3 +365,142 @@ def test_a_host_stall_is_named_by_the_controller_from_its_own_clock_alone():
             f"the nodes' watchdogs trip at 100 ms)")
     finally:
         s.close()
+
+
+def test_garbage_on_the_control_socket_is_answered_in_one_line_and_never_drops_the_robot(plcd):
+    """One 4 KB datagram of '[' used to end plcd mid-move (a RecursionError in the tick)."""
+    api = plcd.api()
+    plcd.wait_state(api, "IDLE")
+    control = str(plcd.sock.with_name("plcd-control.sock"))
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+        s.bind("")
+        s.settimeout(WAIT_S)
+        for data, want in [(b"[" * 4000, "request: not JSON: RecursionError"), (b"\xff\xfe", "request: not JSON"),
+                           (b'{"op": "status", "id": NaN}', "request: not JSON: ValueError: NaN is not JSON"),
+                           (b'{"op": "launch"}', "request: op: must be one of estop, stop, status"),
+                           (b"{" * 9000, "request: longer than 4096 bytes: refused"), (b"[1]", "request: must be a JSON object")]:
+            s.sendto(data, control)
+            r = json.loads(s.recv(1 << 20))
+            assert r["ok"] is False and r["error"].startswith(want), (data[:20], r)
+        s.sendto(b'{"id": 1e999, "op": "status"}', control)
+        raw = s.recv(1 << 20)
+        assert json.loads(raw)["id"] is None and b"Infinity" not in raw  # only finite numbers are echoed
+    healthy(api)
+
+
+def test_a_control_socket_taken_by_another_file_sends_estop_through_the_api(plcd):
+    api = plcd.api()
+    plcd.wait_state(api, "IDLE")
+    control = plcd.sock.with_name("plcd-control.sock")
+    control.unlink()
+    control.write_text("not a socket\n")
+    assert client.main(["estop", "--socket", str(plcd.sock)]) == 0
+    assert plcd.wait_state(api, "FAULT")["fault"] == "e-stop requested"
+    until(lambda: "control_socket_lost" in _logged_events(plcd))
+    time.sleep(2.5)  # (checked once a second: said once, not every second)
+    lost = [x for x in (plcd.state_dir / "events.jsonl").read_text().splitlines() if "control_socket_lost" in x]
+    assert len(lost) == 1 and control.read_text() == "not a socket\n"  # left alone
+
+
+def test_a_removed_state_directory_is_made_again_and_estop_still_gets_in(plcd):
+    import shutil
+
+    api = plcd.api()
+    plcd.wait_state(api, "IDLE")
+    n = api.result("submit", steps=[{"move_joint": {"joint": 1, "q_deg": 108}}, {"move_joint": {"joint": 2, "q_deg": 72}}])
+    until(lambda: api.result("status")["state"].startswith("EXECUTING"))
+    os.rename(plcd.state_dir, plcd.state_dir.with_name("gone"))  # a careless cleanup, mid-move (in one step)
+    shutil.rmtree(plcd.state_dir.with_name("gone"), ignore_errors=True)
+    until(lambda: (plcd.state_dir / "journal.json").exists() and plcd.sock.with_name("plcd-control.sock").exists())
+    assert stat.S_IMODE(os.stat(plcd.state_dir).st_mode) == 0o700
+    assert plcd.proc.poll() is None
+    assert client.main(["estop", "--socket", str(plcd.sock)]) == 0
+    assert client.main(["stop", "--socket", str(plcd.sock)]) == 0
+    rc, r = plcd.finish()
+    assert r["state"] == "FAULT" and r["fault"] == "e-stop requested" and n["submission"] == 1
+
+
+def test_a_killed_plcd_takes_its_service_and_simulated_robot_with_it(tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", ARM, "--sim", "--sim-process",
+                          "--state-dir", str(tmp_path / "s")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         cwd=ROOT)
+    try:
+        api = until(lambda: _connect(tmp_path / "s" / "plcd.sock"))
+        until(lambda: api.result("status")["state"] == "IDLE")
+        children = _children(p.pid)
+        assert len(children) >= 2  # the service process and the simulated robot's
+        sim_dirs = [d for d in Path("/tmp").glob("plc-sim-*") if any(str(d) in _cmdline(c) for c in children)]
+        assert len(sim_dirs) == 1
+        p.kill()  # no chance to tidy up
+        p.wait(timeout=WAIT_S)
+        until(lambda: not any(Path(f"/proc/{c}").exists() and _state(c) != "Z" for c in children))
+        until(lambda: not sim_dirs[0].exists())
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
+    except OSError:
+        return ""
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+@pytest.mark.parametrize("kind", ["directory", "fifo", "device", "loop", "nested"])
+def test_a_journal_that_is_not_a_journal_is_refused_in_one_line_never_waited_on(tmp_path, kind, capsys):
+    from plc_ctrl import daemon
+
+    state = tmp_path / "s"
+    state.mkdir(mode=0o700)
+    j = state / "journal.json"
+    if kind == "directory":
+        j.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(j)
+    elif kind == "device":
+        j.symlink_to("/dev/zero")
+    elif kind == "loop":
+        j.symlink_to(j)
+    else:
+        j.write_text("[" * 100_000)
+    assert daemon.main(["--config", ARM, "--sim", "--duration-s", "1", "--state-dir", str(state)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"plcd: {j}") and err.count("\n") == 1 and "Traceback" not in err
+    assert err.rstrip().endswith("move it away to start from the config's initial angles")
+
+
+def test_a_recording_that_cannot_be_written_stops_and_says_so_once(tmp_path):
+    """A full disk, as a file-size limit in a process of its own: the writer fails, says it once,
+    and stops; nothing raises."""
+    script = f"""
+import json, resource, signal
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead
+resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))
+from pathlib import Path
+from plc_ctrl.config import load_config
+from plc_ctrl.io.record import RecordWriter
+said = []
+w = RecordWriter(Path({str(tmp_path / "rec")!r}), load_config({ARM!r}), "vcan0", on_error=said.append)
+for k in range(2000):
+    w.put(("tick", k * 0.004, k, [(0x201, bytes(8))], [(0x101, bytes(8))]))
+    w.put(("event", k * 0.004, {{"event": "x", "level": "info", "pad": "y" * 200}}))
+print(json.dumps({{"said": said, "problems": w.close(), "lost": w.lost}}))
+"""
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=WAIT_S)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+    r = json.loads(p.stdout)
+    assert len(r["said"]) == 1 and "File too large: the recording stopped there" in r["said"][0]
+    assert r["problems"][0] == r["said"][0] and r["lost"] > 0

@@ -286,7 +286,9 @@ class Controller:
                    node_watchdog_s=self.cfg.bus.node_watchdog_s)
 
     def _after_stall(self, reason: str) -> str:
-        if self._stall is None or self._now_s - self._stall[1] > HOST_STALL_BLAME_S:
+        """A node's fault (its watchdog, a late heartbeat) soon after a stall: the stall is named."""
+        if (self._stall is None or self._now_s - self._stall[1] > HOST_STALL_BLAME_S
+                or not reason.startswith("node ")):
             return reason
         a, b = self._stall
         return (f"{reason} — after a host stall: no control tick for {(b - a) * 1e3:.1f} ms (t={a:.3f}–{b:.3f} s; "

@@ -177,7 +177,7 @@ class NodeSupervisor:
             return True, None
         timeout = self.cfg.safety.connect_timeout_s
         if now_s - self._phase_since_s > timeout:
-            missing = [self._why_not_ready(m) for m in self.nodes.values() if not self._ready_to_configure(m)]
+            missing = [self._why_not_ready(m, now_s) for m in self.nodes.values() if not self._ready_to_configure(m)]
             return False, f"nodes not ready after {timeout:g} s: {'; '.join(missing)}"
         return False, None
 
@@ -186,9 +186,12 @@ class NodeSupervisor:
                 and mon.protocol[0] == PROTOCOL_VERSION[0] and bool(mon.status)
                 and mon.identify is not None and not self.identify_problem(mon))
 
-    def _why_not_ready(self, mon: NodeMonitor) -> str:
+    def _why_not_ready(self, mon: NodeMonitor, now_s: float) -> str:
         if not mon.seen:
             return f"{mon.who}: no heartbeat"
+        silent_s = now_s - mon.last_heartbeat_s
+        if silent_s > self.cfg.safety.heartbeat_timeout_s:  # what it said last is not what it is now
+            return f"{mon.who}: no heartbeat for {silent_s:.1f} s (last seen {mon.state.name}): is it there?"
         if mon.state == NodeState.FAULT and self._clearing:  # it latched again on every clear sent
             return (f"{mon.who} is in FAULT with faults {fault_names(mon.faults)} again after the clear: what "
                     f"latched it is still there{self._what_persists(mon)}")

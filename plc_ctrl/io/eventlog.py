@@ -13,9 +13,11 @@ terminal that hung up) is counted, never raised.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import queue
+import stat
 import sys
 import threading
 import time
@@ -37,13 +39,29 @@ class _Writer(threading.Thread):
         super().__init__(name="plc-log-writer", daemon=True)
         self.path, self.max_bytes, self.keep = path, max_bytes, keep
         self.write_errors = 0
-        self.stream = stream if path is None else self._open()
+        self.written = 0
         self.q: "queue.SimpleQueue[Any]" = queue.SimpleQueue()
+        if path is None:
+            self.stream = stream
+            return
+        try:
+            self.stream = self._open()
+        except OSError as e:  # the log must not keep plcd from its robot: stderr will do
+            _warn(f"{path}: cannot be the event log ({e.strerror or e}): events go to stderr")
+            self.path, self.stream = None, sys.stderr
 
     def _open(self) -> IO[str]:
+        """The log file, opened without waiting (a FIFO put in its place is refused, not blocked on)."""
         assert self.path is not None
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o600)
-        os.fchmod(fd, 0o600)  # (a file an older plcd made 0644)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC | os.O_NONBLOCK, 0o600)
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise OSError(errno.EINVAL, "not a regular file")
+            os.set_blocking(fd, True)
+            os.fchmod(fd, 0o600)  # (a file an older plcd made 0644)
+        except OSError:
+            os.close(fd)
+            raise
         f = os.fdopen(fd, "a", encoding="utf-8")
         self.written = f.tell()
         return f
@@ -67,8 +85,14 @@ class _Writer(threading.Thread):
             try:
                 if line is _REOPEN:
                     if self.path is not None:
+                        try:
+                            fresh = self._open()
+                        except OSError as e:
+                            self.write_errors += 1
+                            _warn(f"{self.path}: cannot be reopened ({e.strerror or e}): the log goes on where it was")
+                            continue
                         self.stream.close()
-                        self.stream = self._open()
+                        self.stream = fresh
                     continue
                 if self.path is not None:
                     if self.written and self.written + len(line) + 1 > self.max_bytes:
@@ -131,6 +155,13 @@ class EventLog:
     def close(self) -> None:
         self._writer.q.put(None)
         self._writer.join(timeout=5.0)
+
+
+def _warn(line: str) -> None:
+    try:
+        print(f"plcd: {line}", file=sys.stderr, flush=True)
+    except OSError:
+        pass
 
 
 def session_start_record(config_path: str | Path, argv: list[str]) -> dict[str, Any]:

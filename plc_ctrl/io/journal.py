@@ -26,6 +26,7 @@ from plc_ctrl.control.recent import Recent
 
 JOURNAL_NAME = "journal.json"
 JOURNAL_ERRORS_KEPT = 100  # a disk that keeps failing is said by its newest errors and a count
+MAX_JOURNAL_BYTES = 1 << 20  # a 64-joint robot's journal is a few kB
 
 
 class JournalError(ValueError):
@@ -51,7 +52,7 @@ def _fsync_dir(directory: Path) -> None:
 
 
 def write_journal_body(state_dir: Path, body: dict[str, Any]) -> None:
-    state_dir.mkdir(parents=True, exist_ok=True)
+    state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)  # (removed under a running plcd: made again)
     final = state_dir / JOURNAL_NAME
     tmp = state_dir / (JOURNAL_NAME + ".tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
@@ -84,14 +85,29 @@ def _parse(body: Any) -> JournalState:
 
 
 def read_journal(state_dir: Path) -> JournalState | None:
+    """The journal, or None where there is none. Anything at its path that is not a readable
+    regular file holding a journal (a directory, a FIFO, a link to a device or to nowhere, JSON
+    nested past reason) is refused in one line, never waited on and never taken for "none"."""
+    from plc_ctrl.reader import ConfigError, read_regular_file
+
     path = state_dir / JOURNAL_NAME
-    if not path.exists():
-        return None
+    hint = "move it away to start from the config's initial angles"
     try:
-        return _parse(json.loads(path.read_text(encoding="utf-8")))
-    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
-        raise JournalError(f"{path}: unreadable journal ({type(e).__name__}: {e}); move it away to start "
-                           f"from the config's initial angles") from None
+        os.lstat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise JournalError(f"{path}: cannot read the journal ({e.strerror or e}): {hint}") from None
+    try:
+        data = read_regular_file(path, limit=MAX_JOURNAL_BYTES)
+    except ConfigError as e:
+        raise JournalError(f"{e}: {hint}") from None
+    if len(data) > MAX_JOURNAL_BYTES:
+        raise JournalError(f"{path}: larger than a journal can be ({MAX_JOURNAL_BYTES} bytes): {hint}")
+    try:
+        return _parse(json.loads(data.decode("utf-8")))
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError, RecursionError) as e:
+        raise JournalError(f"{path}: unreadable journal ({type(e).__name__}: {e}); {hint}") from None
 
 
 def check_fits(state: JournalState, robot: str, joints: dict[str, int], path: Path) -> None:

@@ -289,8 +289,10 @@ class RecordTap:
 class RecordWriter(threading.Thread):
     """Owns both files of ``directory``; takes the tap's items (``put``) and writes them."""
 
-    def __init__(self, directory: Path, cfg: Any, channel: str):
+    def __init__(self, directory: Path, cfg: Any, channel: str, on_error: Callable[[str], None] | None = None):
         super().__init__(name="plc-record-writer", daemon=True)
+        self.on_error = on_error  # called once, from this thread, when writing fails
+        self.lost = 0  # items not written after a failure
         import can
         from mcap.writer import Writer
 
@@ -320,7 +322,7 @@ class RecordWriter(threading.Thread):
     def put(self, item: tuple) -> None:
         self.q.put(item)
 
-    def close(self, timeout_s: float = 30.0) -> list[str]:
+    def close(self, timeout_s: float = 10.0) -> list[str]:
         """Finish both files; the writer's errors, if any."""
         if not self.closed:
             self.closed = True
@@ -329,18 +331,29 @@ class RecordWriter(threading.Thread):
         return self.errors
 
     def run(self) -> None:
+        failed = False
         while True:
             item = self.q.get()
             if item is None:
                 break
+            if failed:
+                self.lost += 1
+                continue
             try:
                 self._write(item)
-            except Exception as e:  # a recording that fails must not take the daemon down
-                if len(self.errors) < 10:
-                    self.errors.append(f"{type(e).__name__}: {e}")
-        self.can_log.stop()
-        self.mcap.finish()
-        self.stream.close()
+            except Exception as e:  # a recording that fails must not take the daemon down: it stops
+                failed = True
+                self.lost += 1
+                self.errors.append(f"{type(e).__name__}: {e}: the recording stopped there")
+                if self.on_error is not None:
+                    self.on_error(self.errors[-1])
+        for finish in (self.can_log.stop, self.mcap.finish, self.stream.close):
+            try:
+                finish()
+            except Exception as e:
+                if not failed:
+                    failed = True
+                    self.errors.append(f"{type(e).__name__}: {e}: the recording's end was not written")
 
     def _ns(self, t_s: float) -> int:
         return int(round((self.wall0 + t_s) * 1e9))

@@ -14,6 +14,7 @@ pickle is safe here; nothing a client sends is unpickled.
 
 from __future__ import annotations
 
+import errno
 import pickle
 import socket
 from collections import deque
@@ -21,7 +22,9 @@ from typing import Any
 
 BUFFER_BYTES = 4 << 20  # a packet costs ~770 bytes of socket buffer beyond its data
 MAX_PACKETS = 4096
+FLUSH_BUDGET = 32  # packets sent a call
 LATEST_ONLY = ("snapshot", "sample")
+REOPEN_MARK = "_reopen_log"  # on an event: the service process reopens the event log before writing it
 
 
 def channel_pair() -> tuple[socket.socket, socket.socket]:
@@ -42,6 +45,8 @@ class Channel:
         self.sock.setblocking(False)
         self.max_packets = max_packets
         self.outbox: deque[dict[str, Any]] = deque()
+        self._holder: dict[str, dict[str, Any]] = {}  # the newest packet holding each LATEST_ONLY key
+        self._head: tuple[dict[str, Any], bytes] | None = None  # the first waiting packet, pickled
         self.closed = False
         self.sent = 0
         self.dropped = {"packets": 0, "events": 0, "record": 0, "too_large": 0}
@@ -50,37 +55,44 @@ class Channel:
 
     # -- sending -------------------------------------------------------------------------------
     def put(self, packet: dict[str, Any]) -> None:
-        """Queue a packet and send what the socket takes."""
-        if self.outbox:
-            for waiting in self.outbox:  # the newest snapshot and sample supersede the waiting ones
-                for key in LATEST_ONLY:
-                    if key in packet:
-                        waiting.pop(key, None)
+        """Queue a packet and send what the socket takes (at most FLUSH_BUDGET packets)."""
+        for key in LATEST_ONLY:  # the newest snapshot and sample supersede a waiting one
+            if key in packet:
+                older = self._holder.get(key)
+                if older is not None:
+                    older.pop(key, None)  # (harmless if it was sent meanwhile)
+                self._holder[key] = packet
         self.outbox.append(packet)
         while len(self.outbox) > self.max_packets:
             self._drop(self.outbox.popleft())
         self.flush()
 
-    def flush(self) -> bool:
-        """Send from the outbox until the socket is full; True if it is empty now."""
-        while self.outbox and not self.closed:
+    def flush(self, budget: int = FLUSH_BUDGET) -> bool:
+        """Send from the outbox until the socket is full or ``budget`` packets went (a peer that
+        wakes after a long stall gets its backlog over several ticks, not in one); True if it is
+        empty now."""
+        while self.outbox and not self.closed and budget > 0:
+            budget -= 1
             packet = self.outbox[0]
             if not packet:
                 self.outbox.popleft()
                 continue
-            data = pickle.dumps(packet, protocol=pickle.HIGHEST_PROTOCOL)
+            if self._head is None or self._head[0] is not packet:  # pickled once, however often it waits
+                self._head = (packet, pickle.dumps(packet, protocol=pickle.HIGHEST_PROTOCOL))
+            data = self._head[1]
             try:
                 self.sock.send(data)
             except BlockingIOError:
                 return False
             except OSError as e:
-                if e.errno == 90:  # EMSGSIZE: larger than the socket's buffer
+                if e.errno == errno.EMSGSIZE:  # larger than the socket's buffer
                     self._drop(self.outbox.popleft())
                     self.dropped["too_large"] += 1
                     continue
                 self.closed = True  # the other process is gone
                 return False
             self.outbox.popleft()
+            self._head = None
             self.sent += 1
         return not self.outbox
 

@@ -24,6 +24,7 @@ from plc_ctrl.io import sdnotify
 from plc_ctrl.realtime import RealtimeGrant, RealtimeRequest, apply_realtime
 from plc_ctrl.signals import Signals
 
+from .channel import REOPEN_MARK
 from .controlsock import ControlSocket
 from .endpoint import ControlEndpoint, ForwardLog
 from .gc_policy import GcPolicy
@@ -45,6 +46,7 @@ class RealtimeOptions:
     control_socket: Path | None = None  # the reserved socket (estop, stop, status)
     record_hz: float = 50.0
     goals: list[Any] = field(default_factory=list)  # a --run task's: queued once a recording would see them
+    on_second: Any = None  # called once a second with the loop's log function (plcd --sim-process: its watch)
 
 
 class ControlLoop:
@@ -66,7 +68,9 @@ class ControlLoop:
         self._next_path_check = 0.0
         self._watchdog_period = sdnotify.watchdog_period_s()
         self._watchdog_due = 0.0
-        self._watchdog_ticks = -1
+        self.shell_errors: dict[str, int] = {}
+        self._said_stopping = -1.0
+        self._hup_said = -1.0
 
     # -- start and end ---------------------------------------------------------------------------
     def _log(self, event: dict[str, Any]) -> None:
@@ -113,6 +117,7 @@ class ControlLoop:
             self.gc.stop()
             pacer.close()
             grant.restore()
+            self.signals.undefer()
             sdnotify.notify("STOPPING=1")
             if self.session.log is not None and self._on_event in self.session.log.listeners:
                 self.session.log.listeners.remove(self._on_event)
@@ -141,27 +146,47 @@ class ControlLoop:
     # -- one tick --------------------------------------------------------------------------------
     def _tick(self, now_s: float, next_wake_mono: float) -> bool:
         s, c = self.session, self.c
-        self._signals()
+        guarded = self._guarded
+        guarded("signals", self._signals)
         if self.control_socket is not None:
-            self.control_socket.serve()
+            guarded("control socket", self.control_socket.serve)
         if self.service is not None:
-            self.service.serve(self.endpoint)
-        s.tick(now_s)
+            guarded("commands", self.service.serve, self.endpoint)
+        guarded("tick", s.tick, now_s)
         if not self.timing.marked and c.top_state in ("IDLE", "EXECUTING"):
             self.timing.mark()  # the handshake is done: what follows is the loop at work
         go_on = self._go_on(now_s)
         mono = time.monotonic()
         if self.service is not None:
-            self.service.publish(self._packet(), mono)
+            guarded("publish", lambda: self.service.publish(self._packet(), mono))
         if mono >= self._next_path_check:
             self._next_path_check = mono + PATH_CHECK_EVERY_S
             if self.control_socket is not None:
-                self.control_socket.check_path()
+                guarded("control socket", self.control_socket.check_path)
             if self.service is not None:
-                self.service.tend(mono)
-        self._feed_watchdog(mono)
+                guarded("service process", self.service.tend, mono)
+            if self.opts.on_second is not None:
+                guarded("watch", self.opts.on_second, self._log)
+        guarded("systemd", self._feed_watchdog, mono)
         self.gc.in_slack(next_wake_mono - time.monotonic())
         return go_on
+
+    def _guarded(self, part: str, fn: Any, *args: Any) -> None:
+        """A part of the shell that raises is said (its first few times) and the loop goes on: the
+        tick is the robot's lifeline, and a bug beside it must not end it. One in the tick itself
+        holds the robot."""
+        try:
+            fn(*args)
+        except Exception as e:
+            n = self.shell_errors.get(part, 0) + 1
+            self.shell_errors[part] = n
+            if n <= 3:
+                why = f"{type(e).__name__}: {e}"
+                _say(f"plcd: internal error in the control process's {part}: {why}" + (
+                    " (said 3 times; counted from now on)" if n == 3 else ""))
+                self._log({"event": "shell_error", "level": "error", "part": part, "error": why, "count": n})
+            if part == "tick" and self.c.top_state != "FAULT":
+                self.c.fault(f"internal error in the control process's tick: {type(e).__name__}: {e}")
 
     def _packet(self) -> dict[str, Any] | None:
         log = self.session.log
@@ -190,6 +215,7 @@ class ControlLoop:
 
     def _signals(self) -> None:
         sig = self.signals
+        sig.poll()
         stops, clears, hups = sig.stops, sig.clears, sig.hups
         if (stops, clears, hups) == self._seen:
             return
@@ -198,16 +224,20 @@ class ControlLoop:
         if stops > seen_stops:
             self.session.request_stop()
             self._log({"event": "signal", "level": "info", "count": stops})
-            if stops > 1:
+            if stops > 1 and time.monotonic() >= self._said_stopping + 1.0:  # (once a second, in a storm)
+                self._said_stopping = time.monotonic()
                 self._say_still_stopping()
         if clears > seen_clears:
             self.session.request_clear_faults()
             self._log({"event": "signal", "level": "info", "signal": "SIGUSR1", "action": "clear faults"})
-        if hups > seen_hups:
-            self._log({"event": "signal", "level": "info", "signal": "SIGHUP",
+        if hups > seen_hups and time.monotonic() >= self._hup_said + 1.0:  # a storm: one reopen a second
+            self._hup_said = time.monotonic()
+            # the service process reopens the log just before it writes this event: what came before
+            # the signal is in the old file, this and what follows in the new one
+            self._log({"event": "signal", "level": "info", "signal": "SIGHUP", "count": hups, REOPEN_MARK: True,
                        "action": "the event log reopened; plcd carries on (SIGTERM, SIGINT or plc stop stop it)"})
-            if self.service is not None:
-                self.service.send({"reopen_log": True})
+        elif hups > seen_hups:
+            self._seen = (stops, clears, seen_hups)  # taken up in a second
 
     def _say_still_stopping(self) -> None:
         from plc_ctrl.live import waiting_for

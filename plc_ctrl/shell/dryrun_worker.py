@@ -22,7 +22,7 @@ from typing import Any
 from .replies import ApiError
 
 _LEN = struct.Struct(">I")
-START_TIMEOUT_S = 60.0  # a worker's imports, on a loaded machine
+START_TIMEOUT_S = 20.0  # a worker's imports, on a loaded machine
 
 
 # -- the service process's side ----------------------------------------------------------------
@@ -94,10 +94,17 @@ class DryRunner:
         return reply
 
     def _kill(self) -> None:
-        if self.proc is not None and self.proc.returncode is None:
-            self.proc.kill()
+        self.kill()
         self.killed += 1
         self.proc = None  # the next dry run starts a fresh worker
+
+    def kill(self) -> None:
+        """Now, whatever it is doing (even stopped: SIGKILL needs no cooperation)."""
+        if self.proc is not None and self.proc.returncode is None:
+            try:
+                self.proc.kill()
+            except ProcessLookupError:
+                pass
 
     async def close(self) -> None:
         if self.proc is None:
@@ -116,7 +123,9 @@ def _read(stream: Any) -> Any:
     head = stream.read(_LEN.size)
     if len(head) < _LEN.size:
         return None
-    return pickle.loads(stream.read(_LEN.unpack(head)[0]))
+    n = _LEN.unpack(head)[0]
+    body = stream.read(n)
+    return pickle.loads(body) if len(body) == n else None  # (cut short: the service process is gone)
 
 
 def _write(stream: Any, obj: Any) -> None:
@@ -145,20 +154,40 @@ def dry_run(cfg: Any, request: dict[str, Any]) -> dict[str, Any]:
             "plan": [p.as_dict() for p in task.plan]}
 
 
+def _die_with_parent() -> None:
+    """Killed with the service process that started it, however that one ends."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def main() -> int:
     import signal
 
-    from plc_ctrl.config import parse_config
-    from plc_ctrl.reader import parse_yaml
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is plcd's to handle
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGTERM,))
+    _die_with_parent()
     try:
         os.nice(10)  # on a small robot computer a dry run yields the CPU to the control loop
     except OSError:
         pass
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing else may write on the reply pipe
+    try:
+        return _serve(stdin, stdout)
+    except (BrokenPipeError, EOFError, ConnectionError):
+        return 0  # the service process is gone: so is the reason to go on
+
+
+def _serve(stdin: Any, stdout: Any) -> int:
+    from plc_ctrl.config import parse_config
+    from plc_ctrl.reader import parse_yaml
+
     hello = _read(stdin)
     if hello is None:
         return 0

@@ -28,7 +28,8 @@ from .submissions import GoalBook
 SNAPSHOT_HZ = 2.0  # unasked; a client's status asks for a fresh one (at most one a tick, however many ask)
 LOOP_WINDOW = 1250  # ticks the status's loop timing covers (5 s at 250 Hz)
 LOOP_REPORT_EVERY_S = 0.25  # its percentiles are recomputed at most this often
-PRIVATE = ("estimate", "estimate_key", "refuse_submit")  # snapshot keys for the service, not its clients
+PRIVATE = ("estimate", "estimate_key", "refuse_submit")
+MAX_STAGED = 1000  # goals of one submission (a task has at most tasks.MAX_STEPS steps)  # snapshot keys for the service, not its clients
 
 
 class ForwardLog:
@@ -78,6 +79,7 @@ class ControlEndpoint:
         self._snapshot_due_s = 0.0
         self._snapshot_now = True
         self._replies: list[tuple[Any, dict[str, Any]]] = []
+        self._staged: dict[int, list[Any]] = {}
         self.record: list[tuple] = []
         self.record_tap: RecordTap | None = None
         self.latest: dict[str, Any] | None = None  # the newest snapshot
@@ -130,11 +132,24 @@ class ControlEndpoint:
         self._log_request("estop", level="warning", via=via)
         return {"state": self.c.state, "estop": "sent with the next tick"}
 
-    def _op_submit(self, goals: list[Any], task: str, estimate_key: Any) -> dict[str, Any]:
+    def _op_stage(self, stage: int, goals: list[Any]) -> dict[str, Any]:
+        """A part of a submission's goals (they cross in parts: each tick unpickles at most one)."""
+        if stage not in self._staged:  # submissions come one at a time: another stage was abandoned
+            self._staged.clear()
+        staged = self._staged.setdefault(stage, [])
+        if len(staged) + len(goals) > MAX_STAGED:
+            self._staged.pop(stage, None)
+            raise ApiError(f"a submission may stage at most {MAX_STAGED} goals", "bad_request")
+        staged.extend(goals)
+        return {"staged": len(staged)}
+
+    def _op_submit(self, task: str, estimate_key: Any, stage: int | None = None,
+                   goals: list[Any] | None = None) -> dict[str, Any]:
+        goals = list(goals or []) + self._staged.pop(stage, [])
         self.check_can_submit()
         if estimate_key != self.estimate_key():
             raise ApiError("the estimate changed while the task was checked: submit again", "state")
-        n, named = self.book.add(list(goals))
+        n, named = self.book.add(goals)
         self.session.submit(named)
         self.session._log({"t": round(self.session.now_s, 6), "event": "api_submit", "level": "info",
                            "submission": n, "task": task, "goals": [g.where for g in named]})
@@ -220,7 +235,7 @@ class ControlEndpoint:
             self._loop_cache = (now, {"period_ms": round(t.period_s * 1e3, 3), "window_ticks": min(LOOP_WINDOW, t.ticks),
                                       "lateness": ms("lateness"), "compute": ms("compute")})
         return {**self._loop_cache[1], "ticks": t.ticks, "overruns": t.overruns, "skipped_ticks": t.skipped_ticks,
-                "longest_stall_ms": round(t.longest_stall_s * 1e3, 3), "gc": t.gc.report() if t.gc is not None else None}
+                "longest_gap_ms": round(t.longest_gap_s * 1e3, 3), "gc": t.gc.report() if t.gc is not None else None}
 
     def packet(self, events: list[dict[str, Any]]) -> dict[str, Any] | None:
         """This tick's packet for the service process, or None when there is nothing to say."""

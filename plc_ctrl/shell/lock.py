@@ -41,10 +41,13 @@ class DaemonLock:
             who = f"plcd pid {holder}" if holder else "another plcd"
             raise LockError(f"{self.what}: in use by {who} (it holds {self.path}): one plcd a robot — stop that "
                             f"one first (plc stop, or kill -TERM {holder or 'its pid'})") from None
-        os.fchmod(fd, 0o600)
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self.fd = fd
+        self.fd = fd  # held from here on, whether or not the pid can be written
+        try:
+            os.fchmod(fd, 0o600)
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError:
+            pass  # (a full disk: the lock holds all the same; only its message loses the pid)
         return self
 
     def release(self) -> None:

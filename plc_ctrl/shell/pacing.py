@@ -134,7 +134,7 @@ class LoopTiming:
         self.margin_s = 0.0
         self.grant: Any = None  # realtime.RealtimeGrant
         self.gc: Any = None  # gc_policy.GcPolicy
-        self.longest_stall_s = 0.0  # the latest wake-up after a deadline
+        self.longest_gap_s = 0.0  # the longest time between two ticks: what the nodes saw of a stall
         self._wall_s = self._cpu_s = 0.0
         self._steal: StealMeter | None = None
         self._steal_report: dict[str, Any] = {}
@@ -198,6 +198,7 @@ class LoopTiming:
             "overruns": self.overruns, "skipped_ticks": self.skipped_ticks,
             "late_by_a_period": int(np.count_nonzero(self._s[0, :n] > self.period_s)),
             "cpu_percent": round(100.0 * self._cpu_s / self._wall_s, 1) if self._wall_s > 0 else None,
+            "longest_gap_ms": round(self.longest_gap_s * 1e3, 3),
             "waker": self.waker, "margin_ms": round(self.margin_s * 1e3, 3), **self._steal_report})
         if n < self.ticks:
             out["percentiles_over_last_ticks"] = n
@@ -227,6 +228,7 @@ def paced_loop(period_s: float, pacer: Pacer, timing: LoopTiming, tick: Callable
     skipped, never bunched."""
     t0 = time.monotonic() + period_s
     k = 0
+    previous = t0 - period_s
     timing.waker, timing.margin_s = pacer.kind, pacer.margin_s
     timing.start()
     try:
@@ -237,8 +239,9 @@ def paced_loop(period_s: float, pacer: Pacer, timing: LoopTiming, tick: Callable
             go_on = tick(woke - t0, t0 + (k + 1) * period_s - pacer.margin_s)
             done = time.monotonic()
             timing.record(woke - deadline, done - woke, spun)
-            if woke - deadline > timing.longest_stall_s:
-                timing.longest_stall_s = woke - deadline
+            if woke - previous > timing.longest_gap_s:
+                timing.longest_gap_s = woke - previous
+            previous = woke
             if not go_on:
                 return
             k += 1

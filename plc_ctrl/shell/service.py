@@ -25,8 +25,10 @@ import sys
 import time
 from typing import Any
 
-from .channel import Channel
+from .channel import REOPEN_MARK, Channel
 from .replies import ApiError
+
+LOST_SAID_EVERY_S = 5.0
 
 
 class Service:
@@ -46,7 +48,10 @@ class Service:
         self._telemetry_hz = 0.0
         self._done = asyncio.Event()
         self._writer_on = False
+        self._api_task: asyncio.Task | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.lost_said: dict[str, int] = {}
+        self._lost_said_at = -LOST_SAID_EVERY_S
 
     # -- the link the API uses ------------------------------------------------------------------
     async def command(self, op: str, **args: Any) -> dict[str, Any]:
@@ -100,7 +105,7 @@ class Service:
         if "hello" in p:
             self.hello = p["hello"]
             self._setup()
-            asyncio.get_running_loop().create_task(self._start_api())
+            self._api_task = asyncio.get_running_loop().create_task(self._start_api())
         if "snapshot" in p:
             self.snapshot = p["snapshot"]
             self.snapshot_version += 1
@@ -120,14 +125,14 @@ class Service:
                 self.recorder.put(item)
         if "dropped" in p:
             self._said_lost(p["dropped"])
-        if p.get("reopen_log") and self.log_out is not None:
-            self.log_out.reopen()
         if p.get("bye"):
             self._done.set()
 
     def _events(self, events: list[dict[str, Any]]) -> None:
         if self.log_out is not None:
-            for e in events:
+            for e in events:  # (in order: the reopen goes into the writer's queue between two lines)
+                if e.pop(REOPEN_MARK, False):
+                    self.log_out.reopen()
                 self.log_out.write(e)
         if self.api is not None:
             self.api.on_events(events)
@@ -136,8 +141,14 @@ class Service:
                 self.recorder.put(("event", e.get("t") or 0.0, e))
 
     def _said_lost(self, dropped: dict[str, int]) -> None:
+        """What the control process dropped while this process did not read: said at most every
+        LOST_SAID_EVERY_S (an episode is one line, not one a packet)."""
+        now = time.monotonic()
+        if now - self._lost_said_at < LOST_SAID_EVERY_S:
+            return
         new = {k: n - self.lost_said.get(k, 0) for k, n in dropped.items() if n > self.lost_said.get(k, 0)}
         if new:
+            self._lost_said_at = now
             self.lost_said.update(dropped)
             self.log("service_fell_behind", level="warning", lost=new,
                      why="the control process dropped what this process did not read in time")
@@ -166,11 +177,22 @@ class Service:
             from plc_ctrl.reader import parse_yaml
 
             cfg = parse_config(parse_yaml(h["config_text"], h["config_path"]), h["config_path"])
-            self.recorder = RecordWriter(Path(h["record_dir"]), cfg, h["record_channel"])
+            self.recorder = RecordWriter(Path(h["record_dir"]), cfg, h["record_channel"], on_error=self._recording_failed)
         if h.get("recording_lost"):
             self.log("recording_ended", level="warning", record_dir=h["recording_lost"],
                      why="the service process that wrote it ended; a recording is not continued by another")
         self.dry_runner = DryRunner(h["config_path"], h["config_text"], h["dry_run_limit_s"])
+
+    def _recording_failed(self, why: str) -> None:
+        """From the writer's thread: said in the log (and on stderr) as it happens, once."""
+        loop = self._loop
+        line = f"plcd: --record {self.hello.get('record_dir')}: {why}"
+        try:
+            print(line, file=sys.stderr, flush=True)
+        except OSError:
+            pass
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(lambda: self.log("recording_failed", level="error", error=why))
 
     async def _start_api(self) -> None:
         from pathlib import Path
@@ -181,10 +203,13 @@ class Service:
 
             self.api = ApiServer(self, Path(h["socket"]), allowed_uid=h.get("uid"), **h.get("api", {}))
             await self.api.start()
-            await self.dry_runner.start()  # warm, before the first submit
+            try:
+                await self.dry_runner.start()  # warm, before the first submit
+            except ApiError as e:  # the next submit starts one again
+                self.log("dry_run_worker_failed", level="warning", error=str(e))
 
     async def run(self) -> int:
-        loop = asyncio.get_running_loop()
+        loop = self._loop = asyncio.get_running_loop()
         loop.add_reader(self.channel.sock, self._on_readable)
         loop.add_signal_handler(signal.SIGTERM, self._done.set)
         await self._done.wait()
@@ -193,12 +218,22 @@ class Service:
         return 0
 
     async def _close(self) -> None:
+        """Everything ends in a bounded time: the worker killed first, the start-up cancelled,
+        clients cut off, the recording and the log finished."""
+        if self.dry_runner is not None:
+            self.dry_runner.kill()
+        if self._api_task is not None and not self._api_task.done():
+            self._api_task.cancel()
+            try:
+                await self._api_task
+            except BaseException:
+                pass
         if self.api is not None:
             await self.api.close()
         if self.dry_runner is not None:
             await self.dry_runner.close()
         if self.recorder is not None:
-            for problem in self.recorder.close():
+            for problem in self.recorder.close()[1:]:  # (the first was said when it happened)
                 print(f"plcd: --record {self.hello.get('record_dir')}: {problem}", file=sys.stderr)
         if self.log_out is not None:
             self.log_out.close()
@@ -219,11 +254,28 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    from plc_ctrl.signals import unblock_in_child
+
+    unblock_in_child()  # (plcd's loop defers them: this process acts on its own)
     _die_with_parent()
     sock = socket.socket(fileno=args.channel_fd)
     if os.getppid() == 1:
         return 0  # the control process is already gone
-    return asyncio.run(Service(Channel(sock)).run())
+    code = asyncio.run(_run(Service(Channel(sock))))
+    sys.stderr.flush()
+    os._exit(code)  # what is written is written: nothing left to wait on at the interpreter's exit
+
+
+async def _run(service: Service) -> int:
+    asyncio.get_running_loop().set_exception_handler(_quiet_at_the_end)
+    return await service.run()
+
+
+def _quiet_at_the_end(loop: asyncio.AbstractEventLoop, context: dict) -> None:
+    """A connection cut off as the service ends says nothing; anything else as asyncio would."""
+    if isinstance(context.get("exception"), (asyncio.CancelledError, ConnectionError)):
+        return
+    loop.default_exception_handler(context)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,8 @@ COMMANDS_PER_TICK = 16
 FLUSH_EVERY_S = 0.01
 LISTS = ("events", "replies", "outcomes", "record")
 RESTART_BACKOFF_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
-STOP_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 5.0
+HEALTHY_S = 60.0  # a service process that ran this long: the next restart waits the shortest backoff again
 
 
 class ServiceLink:
@@ -36,6 +37,8 @@ class ServiceLink:
         self._restart_at: float | None = None
         self._pending: dict[str, Any] = {}
         self._flush_due = 0.0
+        self._backoff = 0
+        self._started_at = 0.0
 
     def start(self) -> None:
         mine, theirs = channel_pair()
@@ -51,6 +54,7 @@ class ServiceLink:
         self.channel.outbox.appendleft({"hello": {**self.spec, "control_pid": os.getpid(), "start": self.starts}})
         self.channel.flush()
         self.starts += 1
+        self._started_at = time.monotonic()
         if self.spec.get("record_dir"):  # a recording cannot be continued by another process
             self.spec["recording_lost"] = self.spec.pop("record_dir")
 
@@ -63,9 +67,16 @@ class ServiceLink:
         ch = self.channel
         if ch is None:
             return
-        for packet in ch.recv(COMMANDS_PER_TICK):
-            for rid, op, args in packet.get("commands", ()):
+        for _ in range(COMMANDS_PER_TICK):
+            got = ch.recv(1)
+            if not got:
+                return
+            heavy = False
+            for rid, op, args in got[0].get("commands", ()):
                 endpoint.reply_later(rid, endpoint.handle(op, args))
+                heavy = heavy or "goals" in args
+            if heavy:
+                return  # a part of a submission's goals: enough for one tick
 
     def publish(self, packet: dict[str, Any] | None, now_mono: float) -> None:
         """Queue the tick's packet. What is not urgent (events, telemetry, the recording) is held
@@ -105,7 +116,10 @@ class ServiceLink:
             code = self.proc.poll()
             why = f"exit {code}" if code is not None else "its channel closed"
             self.deaths.append(why)
-            delay = RESTART_BACKOFF_S[min(len(self.deaths) - 1, len(RESTART_BACKOFF_S) - 1)]
+            if now_mono - self._started_at >= HEALTHY_S:
+                self._backoff = 0
+            delay = RESTART_BACKOFF_S[min(self._backoff, len(RESTART_BACKOFF_S) - 1)]
+            self._backoff += 1
             self._restart_at = now_mono + delay
             line = (f"plcd: the service process (API, event log, recording) ended ({why}): starting it again in "
                     f"{delay:g} s; the robot is not affected")
@@ -122,10 +136,6 @@ class ServiceLink:
                 return
             self.start()
             self.log({"event": "service_process_started", "level": "warning", "pid": self.proc.pid, "starts": self.starts})
-
-    def send(self, packet: dict[str, Any]) -> None:
-        if self.channel is not None:
-            self.channel.put(packet)
 
     def stop(self, final: dict[str, Any] | None = None) -> None:
         """After the loop: the last packet, then ``bye``; wait (bounded) for the service process

@@ -44,6 +44,7 @@ class SimProcess:
         self.q_rad = q_rad
         self.directory: str | None = None
         self.proc: subprocess.Popen | None = None
+        self._said_ended = False
 
     @property
     def channel(self) -> str:
@@ -53,7 +54,7 @@ class SimProcess:
     def start(self) -> "SimProcess":
         self.directory = tempfile.mkdtemp(prefix="plc-sim-")  # 0700
         argv = [sys.executable, "-m", "plc_ctrl.shell.simproc", "--config", self.config_path,
-                "--channel", self.channel, "--ready-line"]
+                "--channel", self.channel, "--ready-line", "--remove-dir", self.directory]
         if self.scenario_path:
             argv += ["--scenario", self.scenario_path]
         if self.q_rad is not None:
@@ -65,6 +66,16 @@ class SimProcess:
             raise RuntimeError(f"the simulated robot's process did not start ({line.strip() or 'no answer'})")
         return self
 
+    def watch(self, log: Any) -> None:
+        """Once a second in plcd's loop: a simulated robot's process that ended is said, once (its
+        nodes are gone: the robot faults on their silence)."""
+        proc = self.proc
+        if proc is None or self._said_ended or proc.poll() is None:
+            return
+        self._said_ended = True
+        log({"event": "sim_process_ended", "level": "error", "pid": proc.pid, "exit": proc.returncode,
+             "why": "the simulated robot's process ended: its nodes are gone"})
+
     def finish(self) -> dict[str, Any]:
         """Stop the child; the result fields it reports (``q_deg_true``, ``sim``)."""
         out: dict[str, Any] = {}
@@ -73,7 +84,7 @@ class SimProcess:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
             try:
-                text, _ = proc.communicate(timeout=10)
+                text, _ = proc.communicate(timeout=5)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 text, _ = proc.communicate()
@@ -83,6 +94,9 @@ class SimProcess:
                     q = report["q_deg"]
                     out = {"q_deg_true": q[next(iter(q))] if len(q) == 1 else q, "sim": report["sim"],
                            "sim_process": {"pid": proc.pid, "exit": proc.returncode, "loop": report["loop"]}}
+            if not out:  # it ended without its report (killed): say so in the result
+                out = {"sim_process": {"pid": proc.pid, "exit": proc.returncode, "loop": None,
+                                       "note": "ended without its report: the true angles are unknown"}}
         if self.directory is not None:
             shutil.rmtree(self.directory, ignore_errors=True)
             self.directory = None
@@ -107,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--q-deg-json", help='starting joint angles, {"chain": [deg, …]} (default: the config\'s)')
     p.add_argument("--duration-s", type=float, help="stop by itself after this long")
     p.add_argument("--ready-line", action="store_true", help="print 'ready' once the bus is open")
+    p.add_argument("--remove-dir", help=argparse.SUPPRESS)  # plcd --sim-process: its private directory, at exit
     return p
 
 
@@ -123,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGINT, on_stop if not args.ready_line else signal.SIG_IGN)  # under plcd: plcd's Ctrl-C
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    if args.ready_line:  # started by plcd: it goes when plcd goes, however plcd ends
+        _die_with_parent(signal.SIGTERM)
     problem = argument_problem("--duration-s", args.duration_s, lo=0, lo_open=True)
     if problem:
         print(f"plc sim-robot: {problem}", file=sys.stderr)
@@ -146,12 +163,23 @@ def main(argv: list[str] | None = None) -> int:
         loop = _run(cfg, sim, bus, args.duration_s, stop)
     finally:
         bus.shutdown()
+        if args.remove_dir:
+            shutil.rmtree(args.remove_dir, ignore_errors=True)
     print(json.dumps({"q_deg": sim.q_deg(), "loop": loop, "sim": {
         "slips": [{"t": t, "chain": name, "joint": j, "teeth": k}
                   for name, ch in sim.chains.items() for (t, j, k) in ch.slip_events],
         "ambiguous_shaft_moves": sum(len(ch.ambiguous_events) for ch in sim.chains.values()),
         "bad_frames": sim.bad_frames, "bus_overflows": bus.overflows}}), flush=True)
     return 0
+
+
+def _die_with_parent(sig: int) -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, sig, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _sim_robot(cfg: Any, args: argparse.Namespace) -> Any:

@@ -35,6 +35,11 @@ from .steps import STEP_KINDS, read_step
 __all__ = ["Task", "TaskError", "StepPlan", "STEP_KINDS", "parse_task", "load_task"]
 
 
+# A task is a plan an operator reads (the shipped ones have at most 11 steps); a longer list is
+# a mistake or an attack: its goals would cross to the control process in one piece.
+MAX_STEPS = 1000
+
+
 class TaskError(ConfigError):
     pass
 
@@ -65,6 +70,8 @@ def _parse_task(data: Any, cfg: RobotConfig, path: str, start: Estimate | None) 
     steps = r.sequence("steps")
     if not steps:
         r.fail("must list at least one step", "steps")
+    if len(steps) > MAX_STEPS:
+        r.fail(f"at most {MAX_STEPS} steps in a task, got {len(steps)}: split it into several", "steps")
     dry = DryRun(cfg, start)
     goals: list[Goal] = []
     plan: list[StepPlan] = []
