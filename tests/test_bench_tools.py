@@ -59,5 +59,7 @@ def test_bench_realtime_puts_plcd_beside_a_null_loop_of_the_same_pacer():
     assert (null["ticks"], null["waker"]) == (50, run["waker"])  # the same waker, its baseline
     assert run["ticks"] >= 100 and run["state"] == "STOPPED" and run["fault"] is None
     assert run["gc"]["frozen"] is True
+    assert parts <= set(run["null_loop_beside"]) and run["null_loop_beside"]["ticks"] == 100  # at the same time
     v = bench_realtime.verdict(null, run)
-    assert set(v) == {"overruns_over_null_percent_of_ticks", "p99_lateness_over_null_ms", "cpu_percent", "fault"}
+    assert set(v) == {"overruns_over_null_percent_of_ticks", "p99_lateness_over_null_ms", "cpu_percent", "fault",
+                      "overruns_over_null_beside_percent_of_ticks", "p99_lateness_over_null_beside_ms"}

@@ -3,14 +3,17 @@
 This machine loses whole milliseconds to its hypervisor, so a loop's lateness means nothing
 alone. First a **null loop** — the control process's own pacer (timerfd to 50 µs before each
 deadline, then a spin) with nothing to do — runs ``--ticks`` ticks at the config's rate in this
-process; then ``plcd`` runs the same number of ticks on the simulated robot (by default in a
-process of its own, ``--sim-process``, so the control process holds what it holds on a robot
-computer): **idle** once ready, and again **loaded** — 4 clients subscribed to telemetry at 50 Hz,
-``--record`` on, and a ``reach`` task submitted every 2 s through the API. Each part reports
-``lateness``, ``compute``, ``overruns``, ``late_by_a_period``, ``cpu_percent`` (of one core: the
-control process, all its threads) and the hypervisor's ``steal_percent`` seen meanwhile; the
-``verdict`` holds each plcd run against the null loop (overruns over the null loop's, in % of the
-ticks; p99 lateness over the null loop's, in ms).
+process (``null_loop``); then ``plcd`` runs the same number of ticks on the simulated robot (by
+default in a process of its own, ``--sim-process``, so the control process holds what it holds on
+a robot computer): **idle** once ready, and again **loaded** — 4 clients subscribed to telemetry at
+50 Hz, ``--record`` on, and a ``reach`` task submitted every 2 s through the API. Beside each plcd
+run a second null loop runs at the same time in a process of its own (``null_loop_beside``): the
+hypervisor's steal rises with what the guest asks of it (measured: 0.6 % of the CPU time during
+the null loop alone, 11–22 % during plcd's runs), so only a baseline taken in the same seconds
+sees the same machine. Each part reports ``lateness``, ``compute``, ``overruns``,
+``late_by_a_period``, ``cpu_percent`` (of one core: the control process, all its threads) and the
+``steal_percent`` seen meanwhile; the ``verdict`` holds each plcd run against both null loops
+(overruns over the null loop's, in % of the ticks; p99 lateness over the null loop's, in ms).
 
     .venv/bin/python tools/bench_realtime.py [--ticks 100000] [--config pipe_robot.yaml] [--rt] [--in-process-sim]
 """
@@ -50,6 +53,13 @@ class Conn:
             msg = json.loads(self.file.readline())
             if "stream" not in msg and msg.get("id") == self.n:
                 return msg
+
+
+NULL_BESIDE = """
+import json, sys
+from plc_ctrl.shell.pacing import null_loop
+print(json.dumps(null_loop(int(sys.argv[1]), float(sys.argv[2]))))
+"""
 
 
 def reach_targets(cfg) -> list[list[float]]:
@@ -122,10 +132,13 @@ def plcd_run(cfg_path: Path, ticks: int, loaded: bool, rt: bool, sim_process: bo
                 time.sleep(0.2)
             if loaded:
                 load(sock, cfg, stop, counts)
+            beside = subprocess.Popen([sys.executable, "-c", NULL_BESIDE, str(ticks), str(cfg.period_s)],
+                                      stdout=subprocess.PIPE, text=True, cwd=ROOT)
             before = Conn(sock).ask("status")["result"]["loop"]["ticks"]
             while Conn(sock).ask("status")["result"]["loop"]["ticks"] - before < ticks:
                 time.sleep(min(0.5, ticks * cfg.period_s / 4))
             stop.set()
+            null_beside = json.loads(beside.communicate(timeout=ticks * cfg.period_s + 120)[0])
             Conn(sock).ask("stop")
             out, _ = p.communicate(timeout=120)
         finally:
@@ -134,8 +147,9 @@ def plcd_run(cfg_path: Path, ticks: int, loaded: bool, rt: bool, sim_process: bo
                 p.kill()
     r = json.loads(out)
     loop = r["loop"]["since_ready"]  # start-up (connect, configure, enable) left out
-    for k in ("waker", "margin_ms", "realtime", "gc"):
+    for k in ("waker", "margin_ms", "realtime", "gc", "longest_gap_ms"):
         loop[k] = r["loop"][k]
+    loop["null_loop_beside"] = null_beside
     if loaded:
         loop["load"] = counts
     loop["state"] = r["state"]
@@ -144,10 +158,16 @@ def plcd_run(cfg_path: Path, ticks: int, loaded: bool, rt: bool, sim_process: bo
 
 
 def verdict(null: dict, run: dict) -> dict:
-    return {"overruns_over_null_percent_of_ticks": round(100.0 * (run["overruns"] / run["ticks"]
-                                                                  - null["overruns"] / null["ticks"]), 3),
-            "p99_lateness_over_null_ms": round(run["lateness"]["p99_ms"] - null["lateness"]["p99_ms"], 3),
-            "cpu_percent": run["cpu_percent"], "fault": run["fault"]}
+    out = {"overruns_over_null_percent_of_ticks": round(100.0 * (run["overruns"] / run["ticks"]
+                                                                 - null["overruns"] / null["ticks"]), 3),
+           "p99_lateness_over_null_ms": round(run["lateness"]["p99_ms"] - null["lateness"]["p99_ms"], 3),
+           "cpu_percent": run["cpu_percent"], "fault": run["fault"]}
+    beside = run.get("null_loop_beside")
+    if beside:
+        out["overruns_over_null_beside_percent_of_ticks"] = round(
+            100.0 * (run["overruns"] / run["ticks"] - beside["overruns"] / beside["ticks"]), 3)
+        out["p99_lateness_over_null_beside_ms"] = round(run["lateness"]["p99_ms"] - beside["lateness"]["p99_ms"], 3)
+    return out
 
 
 def main() -> int:
