@@ -85,6 +85,8 @@ def socket_problem(path: Path) -> str | None:
         return (f"--socket {path}: others can enter its directory {directory} (mode {stat.S_IMODE(st.st_mode):04o}): "
                 f"chmod 700 {directory}, or give --socket in a directory only you can enter")
     control = control_socket_path(path)
+    if len(os.fsencode(str(staging_path(path)))) > MAX_SUN_PATH:
+        return f"--socket {path}: its directory's path is too long for a Unix socket: use a shorter one"
     if len(os.fsencode(str(control))) > MAX_SUN_PATH:
         return f"--socket {path}: its control socket {control.name} would be longer than {MAX_SUN_PATH} bytes: use a shorter path"
     if path.exists() or path.is_symlink():
@@ -93,6 +95,11 @@ def socket_problem(path: Path) -> str | None:
         if _socket_answers(path):
             return f"--socket {path}: another plcd is serving there"
     return None
+
+
+def staging_path(path: Path) -> Path:
+    """Where the API socket is bound before it is renamed into place (beside it, as short)."""
+    return path.with_name(f".s{os.getpid() % 10**7}")
 
 
 def _socket_answers(path: Path) -> bool:
@@ -268,13 +275,27 @@ class ApiServer:
         self.link.log("api_listening", path=str(self.path))
 
     async def _listen(self) -> None:
-        old = os.umask(0o177)  # the socket is born 0600
+        """Bind beside the path, listen, then rename into place: once the socket file is there it
+        accepts (a client that connects the moment it appears is never refused)."""
+        staging = staging_path(self.path)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            self._server = await asyncio.start_unix_server(self._serve, path=str(self.path))
-        finally:
-            os.umask(old)
-        os.chmod(self.path, 0o600)
-        self._inode = os.stat(self.path).st_ino
+            try:
+                os.unlink(staging)
+            except FileNotFoundError:
+                pass
+            old = os.umask(0o177)  # the socket is born 0600
+            try:
+                sock.bind(str(staging))
+            finally:
+                os.umask(old)
+            sock.listen(self.max_clients + 8)
+            os.rename(staging, self.path)
+            self._inode = os.stat(self.path).st_ino
+        except OSError:
+            sock.close()
+            raise
+        self._server = await asyncio.start_unix_server(self._serve, sock=sock)
 
     async def _watch_socket(self) -> None:
         """A socket file removed (by hand, by a cleaner of /tmp) leaves plcd with no API: it is made
