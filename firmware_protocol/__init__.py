@@ -301,7 +301,7 @@ if _generated:
 
 def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Any, ...]:
     if tuple(f.name for f in dataclasses.fields(cls)) != names:
-        raise RuntimeError(f"firmware_protocol: {cls.__name__}'s fields changed; update _new_frame/_new_decoded")
+        raise RuntimeError(f"firmware_protocol: {cls.__name__}'s fields changed; update new_frame/_new_decoded")
     return tuple(getattr(cls, n).__set__ for n in names)
 
 
@@ -312,7 +312,9 @@ _set_can_id, _set_data = _slot_setters(Frame, ("can_id", "data"))
 _set_name, _set_node_id, _set_signals = _slot_setters(Decoded, ("name", "node_id", "signals"))
 
 
-def _new_frame(can_id: int, data: bytes) -> Frame:
+def new_frame(can_id: int, data: bytes) -> Frame:
+    """``Frame(can_id, data)`` without the dataclass's checks: for frames made in a hot path from
+    bytes already known good (a setpoint whose counter byte alone changed)."""
     frame = _new_object(Frame)
     _set_can_id(frame, can_id)
     _set_data(frame, data)
@@ -340,7 +342,7 @@ def encode(name: str, node_id: int = 0, **signals: Any) -> Frame:
         data = pack(signals)
     except ValueError as e:
         raise ProtocolError(f"cannot encode {name} for node {node_id}: {e}") from None
-    return _new_frame(can_id, data)
+    return new_frame(can_id, data)
 
 
 def decode(frame: Frame) -> Decoded:

@@ -27,7 +27,7 @@ def _cmd_check_task(args: argparse.Namespace) -> int:
     from plc_ctrl.config import ConfigError, load_config
     from plc_ctrl.io.journal import JournalError
     from plc_ctrl.runtime import starting_estimate
-    from plc_ctrl.tasks import load_task
+    from plc_ctrl.control.tasks import load_task
 
     try:
         cfg = load_config(args.config)

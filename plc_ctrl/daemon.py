@@ -33,7 +33,7 @@ from plc_ctrl.reader import argument_problem
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.shell.lock import LockError, daemon_locks
 from plc_ctrl.signals import Signals
-from plc_ctrl.tasks import Task, load_task
+from plc_ctrl.control.tasks import Task, load_task
 
 EXIT_OK = 0
 EXIT_FAULT = 1

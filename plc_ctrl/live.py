@@ -34,8 +34,8 @@ def telemetry(session: Any) -> dict[str, Any]:
         "q_deg_estimated": {k: [round(x, 6) for x in v] for k, v in c.q_deg().items()},
         "uncertain_joints": uncertain,
         "tension_n": c.tension_report(),
-        "tendon_mm": {g.name: c.tendon_position(g) for g in cfg.groups},
-        "shaft_rad": {ch.name: round(c.shaft_angle(ch), 6) for ch in cfg.chains},
+        "tendon_mm": {g.name: c.robot.tendon_position(g) for g in cfg.groups},
+        "shaft_rad": {ch.name: round(c.robot.shaft_angle(ch), 6) for ch in cfg.chains},
     }
     return session.one_chain(out, ("q_deg_estimated", "uncertain_joints", "shaft_rad"))
 

@@ -2,7 +2,7 @@
 configuration the robot passes, each joint's loosening threshold there, the tensions in
 effect, a time estimate — as text, JSON, or a picture (``plc_ctrl.pictures``).
 
-Nothing here decides anything: the task is parsed and refused by ``plc_ctrl.tasks`` (the dry
+Nothing here decides anything: the task is parsed and refused by ``plc_ctrl.control.tasks`` (the dry
 run), then the dry run is walked once more, step by step, to read what it holds when each step
 is done (teeth, tensions, declared loads). The configurations between moves are the moves
 applied one by one, in the dry run's order; a step on several chains moves them together (move
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from plc_ctrl.config import ChainConfig, ConfigError, RobotConfig, load_config
-from plc_ctrl.control.goals.kinds import SLACK, DeclaredLoad, Screw, SetStiffness, Wait
+from plc_ctrl.control.goals import SLACK, DeclaredLoad
 from plc_ctrl.control.goals.stiffness import change_duration_s
 from plc_ctrl.control.moves import shaft_limits
 from plc_ctrl.control.trajectory import Move
@@ -124,22 +124,24 @@ class PlanReport:
 
 # --------------------------------------------------------------------------------- building
 def build_plan(cfg: RobotConfig, task: Any, start: Any = None) -> PlanReport:
-    """The plan of a task that the dry run accepted (``plc_ctrl.tasks.load_task``), from the same
+    """The plan of a task that the dry run accepted (``plc_ctrl.control.tasks.load_task``), from the same
     start estimate."""
-    from plc_ctrl.tasks.dryrun import DryRun
+    from plc_ctrl.control.dryrun import DryRun
+    from plc_ctrl.control.goals.registry import kind_of
 
     dry = DryRun(cfg, start)
     first = Configuration("start", _teeth_now(dry), _thresholds(cfg, _teeth_now(dry), dry.tension, {}))
     steps, before = [], first
     for sp, goal in zip(task.plan, task.goals):
         tension_before = dict(dry.tension)
-        plan = dry.step(sp.kind, goal)  # the same walk the task's check made: it accepts again
+        kind = kind_of(goal)
+        plan = dry.step(goal)  # the same walk the task's check made: it accepts again
         loads = dict(dry.load)
         moves = _planned_moves(cfg, plan, before.teeth, tension_before)
         configs = _configurations(cfg, moves, before, dry, loads)
         end = configs[-1] if configs else _configuration(cfg, "held", before.teeth, dry.tension, loads)
         steps.append(StepReport(plan.where, plan.kind, plan.as_dict(), tuple(moves), tuple(configs), end,
-                                dict(dry.tension), loads, _step_time_s(goal, plan, moves)))
+                                dict(dry.tension), loads, _step_time_s(kind, goal, plan, moves)))
         before = end
     return PlanReport(task.path, task.name, cfg, first, tuple(steps))
 
@@ -220,19 +222,13 @@ def _move_time_s(cfg: RobotConfig, chain: ChainConfig, joint: int, delta_teeth: 
     return release + turn + relock + 2.0 / cfg.bus.status_rate_hz
 
 
-def _step_time_s(goal: Any, plan: Any, moves: list[PlannedMove]) -> float | None:
-    if moves:  # chains move at the same time; a chain's moves one after the other
-        per_chain: dict[str, float] = {}
-        for mv in moves:
-            per_chain[mv.chain] = per_chain.get(mv.chain, 0.0) + mv.time_s
-        return max(per_chain.values())
-    if isinstance(goal, SetStiffness):
-        return max(plan.duration_s.values(), default=0.0)
-    if isinstance(goal, Wait):
-        return goal.duration_s
-    if isinstance(goal, Screw) or plan.kind == "locate":
-        return None
-    return 0.0
+def _step_time_s(kind: Any, goal: Any, plan: Any, moves: list[PlannedMove]) -> float | None:
+    """The kind's estimate (``GoalKind.plan_time_s``) from its moves' time per chain (a chain's
+    moves one after the other; chains at the same time)."""
+    per_chain: dict[str, float] = {}
+    for mv in moves:
+        per_chain[mv.chain] = per_chain.get(mv.chain, 0.0) + mv.time_s
+    return kind.plan_time_s(goal, plan, list(per_chain.values()))
 
 
 # --------------------------------------------------------------------------------- output
@@ -334,7 +330,7 @@ def _cmd(args: argparse.Namespace) -> int:
     from plc_ctrl import pictures
     from plc_ctrl.io.journal import JournalError
     from plc_ctrl.runtime import starting_estimate
-    from plc_ctrl.tasks import load_task
+    from plc_ctrl.control.tasks import load_task
 
     try:
         if args.plot:

@@ -84,7 +84,7 @@ def replay(directory: Path) -> dict[str, Any]:
                    clear_node_faults_at_start=s["clear_node_faults_at_start"], journal_required=s["journal_required"],
                    plan_in_tick=s.get("plan_in_tick", True))
     if s["journal_required"]:
-        c.journal("session start")  # as Session does, before its first tick
+        c.robot.journal("session start")  # as Session does, before its first tick
     report: dict[str, Any] = {"recording": str(directory), "robot": cfg.name, "ticks": len(rec.ticks),
                               "frames_in": len(rec.rx), "frames_out": len(rec.tx), "differs": None}
     for k, tick in enumerate(rec.ticks):

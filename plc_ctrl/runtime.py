@@ -21,7 +21,7 @@ import numpy as np
 
 from firmware_protocol import Frame
 from plc_ctrl.config import RobotConfig
-from plc_ctrl.control.controller import Controller, Goal
+from plc_ctrl.control.controller import Controller
 from plc_ctrl.control.estimate import Estimate
 from plc_ctrl.io.bus import BusPort, new_virtual_channel, open_bus
 from plc_ctrl.io.eventlog import EventLog
@@ -108,7 +108,7 @@ class Session:
         self.controller = Controller(cfg, estimate=estimate, clear_node_faults_at_start=opts.clear_node_faults_at_start,
                                      journal_required=self.journal is not None, plan_in_tick=opts.plan_in_tick)
         if self.journal is not None:
-            self.controller.journal("session start")  # what this session starts from, doubts included
+            self.controller.robot.journal("session start")  # what this session starts from, doubts included
 
         self.sim: SimRobot | None = None
         if opts.sim_robot is not None:
@@ -250,7 +250,7 @@ class Session:
         if getattr(self, "_tips_of", None) != key:  # forward kinematics only when the estimate moved
             tips = {}
             for chain in self.cfg.chains:
-                _, p = c.geometry(chain).robot_fk(np.radians(est[chain.name]))  # in the robot frame
+                _, p = c.robot.geometry(chain).robot_fk(np.radians(est[chain.name]))  # in the robot frame
                 tips[chain.name] = [round(float(x), 4) for x in p]
             self._tips_of, self._tips = key, tips
         tips = dict(self._tips)
@@ -288,7 +288,7 @@ class Session:
         out = self.state_fields()
         out.update({
             "joint_states": {ch: {str(j): h for j, h in js.items()} for ch, js in c.joint_history().items()},
-            "robot_states": list(c.robot.history),
+            "robot_states": list(c.machine.history),
             "goals": list(c.goal_records),
             "dropped": c.records_dropped(),  # the oldest goal records and states past the windows
             "nodes_not_disabled": list(c.nodes_not_disabled),

@@ -165,7 +165,7 @@ def test_a_signal_during_start_up_does_not_kill_plcd(sig):
 
 def test_a_stop_before_the_robot_is_ready_counts_the_goals_it_drops():
     from plc_ctrl.config import load_config
-    from plc_ctrl.control.goals.kinds import MoveJoint
+    from plc_ctrl.control.goals import MoveJoint
     from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 
     cfg = load_config(config_path("five_unit_arm.yaml"))

@@ -11,8 +11,8 @@ import yaml
 
 from plc_ctrl import cli
 from plc_ctrl.config import ConfigError, load_config, parse_config
-from plc_ctrl.control.overload import first_overload
-from plc_ctrl.control.goals.kinds import DeclaredLoad
+from plc_ctrl.control.lever import first_overload
+from plc_ctrl.control.goals import DeclaredLoad
 from plc_ctrl.model.kinematics import rpy_matrix
 from plc_ctrl.sim.loads import ExternalLoad
 

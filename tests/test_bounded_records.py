@@ -16,7 +16,7 @@ from plc_ctrl.shell import submissions as api
 from plc_ctrl.config import load_config
 from plc_ctrl.control import controller as controller_module
 from plc_ctrl.control import states
-from plc_ctrl.control.controller import MoveJoint, Wait
+from plc_ctrl.control.goals import MoveJoint, Wait
 from plc_ctrl.control.recent import Recent
 from plc_ctrl.runtime import Session, SessionOptions
 
@@ -90,7 +90,7 @@ def test_a_run_past_small_windows_keeps_the_newest_and_counts_the_dropped(monkey
 
 
 def test_the_event_log_has_every_goals_end_the_window_dropped(monkeypatch):
-    from plc_ctrl.control.goals.kinds import Locate
+    from plc_ctrl.control.goals import Locate
 
     _windows(monkeypatch, goals=1, robot=12, joint=8)
     nowhere = (500.0, 500.0, 500.0)  # no configuration puts the tip there: the goal fails
@@ -116,7 +116,7 @@ def test_a_one_shot_run_that_fits_the_windows_returns_everything(monkeypatch):
 
 
 def test_the_shipped_windows_hold_a_shipped_task_whole():
-    from plc_ctrl.tasks import load_task
+    from plc_ctrl.control.tasks import load_task
 
     cfg = load_config(config_path("five_unit_arm.yaml"))
     task = load_task(config_path("tasks") / "arm_s_shape.yaml", cfg)
@@ -220,7 +220,7 @@ def test_the_soak_under_small_windows_runs_the_same_and_reports_the_dropped(monk
 def test_the_soaks_load_mirror_follows_the_records_past_a_full_window(monkeypatch):
     """The soak puts a stiffness step's load on once the step's record says done: it finds that
     record by its position among every record ever made, which a full window no longer gives."""
-    from plc_ctrl.control.goals.kinds import DeclaredLoad, SetStiffness
+    from plc_ctrl.control.goals import DeclaredLoad, SetStiffness
 
     soak = load_tool("soak")
     _windows(monkeypatch, goals=2, robot=12, joint=8)
@@ -234,7 +234,7 @@ def test_the_soaks_load_mirror_follows_the_records_past_a_full_window(monkeypatc
         assert c.goal_records.dropped == 1  # the window is full
         load = DeclaredLoad("bench", (0.0, 2.0, 0.0), 0)
         goal = SetStiffness("bench", ("j1",), 50.0, "firm", load=load)
-        soak.dry_run_from(c).step("stiffness", goal)  # accepted (a PlanError otherwise)
+        soak.dry_run_from(c).step(goal)  # accepted (a PlanError otherwise)
         session.submit([goal])
         run.until(lambda: c.state.startswith("EXECUTING_STIFFNESS"))
         assert session.sim.chains["bench"].loads == []  # not while the step runs

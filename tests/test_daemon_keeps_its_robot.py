@@ -259,7 +259,7 @@ def _connect(path: Path) -> Api | None:
 def test_the_control_process_collects_garbage_only_between_ticks(monkeypatch):
     """In process: a collection during a tick would fail the test (gc.callbacks sees every one)."""
     from plc_ctrl.config import load_config
-    from plc_ctrl.control.goals.kinds import MoveJoint
+    from plc_ctrl.control.goals import MoveJoint
     from plc_ctrl.realtime import RealtimeRequest
     from plc_ctrl.runtime import Session, SessionOptions
     from plc_ctrl.shell.control import RealtimeOptions, run_realtime

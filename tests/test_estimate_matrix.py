@@ -17,7 +17,7 @@ from typing import Any, Callable
 import pytest
 
 from plc_ctrl.config import RobotConfig, load_config
-from plc_ctrl.control.goals.kinds import MoveJoint, Reconfigure, RotateJoint, Wait
+from plc_ctrl.control.goals import MoveJoint, Reconfigure, RotateJoint, Wait
 from plc_ctrl.runtime import Session, SessionOptions
 from plc_ctrl.sim.faults import PlantFault
 from plc_ctrl.sim.loads import ExternalLoad

@@ -14,13 +14,13 @@ import pytest
 
 from plc_ctrl import daemon
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import Locate, MoveJoint, RotateJoint, SetEstimate, SetStiffness, Wait
+from plc_ctrl.control.goals import Locate, MoveJoint, RotateJoint, SetEstimate, SetStiffness, Wait
 from plc_ctrl.io import journal as journal_mod
 from plc_ctrl.io.journal import read_journal, write_journal_body
 from plc_ctrl.model.kinematics import chain_fk
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.faults import PlantFault
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import InvariantChecker, assert_angles_equal, config_path, lockstep
 
@@ -196,7 +196,7 @@ def test_a_release_waits_until_its_in_motion_record_is_on_disk(tmp_path, monkeyp
     k = 0
     while c.top_state != "FAULT" and k < 2000:
         session.tick(k * cfg.period_s)
-        positions.append(c.tendons["j2"].position_mm)
+        positions.append(c.robot.tendons["j2"].position_mm)
         k += 1
     stuck.set()
     session.close()

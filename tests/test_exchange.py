@@ -10,7 +10,7 @@ import pytest
 
 from firmware_protocol import Frame, encode
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.io.bus import BusPort
 from plc_ctrl.io.exchange import Exchange, ExchangeBus, ExchangePort
 from plc_ctrl.io.faultbus import Corrupt, Delay, Drop, Duplicate, Reorder, by_message

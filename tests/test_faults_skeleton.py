@@ -9,7 +9,7 @@ import pytest
 
 from firmware_protocol import Fault, Frame, Mode, NodeState, decode
 from plc_ctrl.config import load_config
-from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.io.bus import new_virtual_channel
 from plc_ctrl.io.journal import read_journal, write_journal_body
 from plc_ctrl.runtime import Session, SessionOptions
@@ -62,7 +62,7 @@ def test_silent_node_latches_fault_and_holds_until_cleared():
             tendon1 = sp[0]
             break
     assert tendon1 is not None
-    assert c.robot.history[-4:] == ["FAULT", "CONNECTING", "CONFIGURING", "ENABLING"]
+    assert c.machine.history[-4:] == ["FAULT", "CONNECTING", "CONFIGURING", "ENABLING"]
     # setpoints restart from the measured state: no jump
     assert tendon1.signals["position_mm"] == pytest.approx(session.sim.nodes[1].position_mm, abs=2e-3)
     k = run_ticks(session, k, 100)

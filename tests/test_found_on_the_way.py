@@ -9,7 +9,7 @@ import can
 
 from firmware_protocol import Command, NodeState, frame_id
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import MoveJoint, RotateJoint, Wait
+from plc_ctrl.control.goals import MoveJoint, RotateJoint, Wait
 from plc_ctrl.io.faultbus import Duplicate, by_message
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.faults import PlantFault
@@ -210,7 +210,7 @@ def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
     103 N·mm. The ring climbed its flanks, the tendon watch saw tipping, the tension fell below
     engage ('tendon snapped?') and every start-up after a clear failed to lock it at 10.7 N
     again, for good. The step is refused instead, naming the tension that would hold."""
-    from plc_ctrl.control.goals.kinds import SetStiffness
+    from plc_ctrl.control.goals import SetStiffness
 
     p = PipeLockstep(InvariantChecker(load_config(config_path("pipe_robot.yaml"))))
     cfg, session, c, chain, run = p.cfg, p.session, p.c, p.chain, p.run
@@ -219,7 +219,7 @@ def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
         chain.twist_rad = 0.144  # wound up against the locked rings (each at 40-45 N holds it)
         chain._settled = None
         run(0.5)
-        assert c.state == "IDLE" and c.shaft_torque(cfg.chains[0]) == 288.0
+        assert c.state == "IDLE" and c.robot.shaft_torque(cfg.chains[0]) == 288.0
         session.submit([SetStiffness("pipe", ("j16",), 10.7, "t"), SetStiffness("pipe", ("j16",), 38.0, "t2")])
         run(3.0)
         assert c.state == "IDLE" and c.fault_reason is None
@@ -227,7 +227,7 @@ def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
         assert refused["outcome"] == "refused" and refused["error"] == (
             "chain 'pipe': group 'j16' at 10.7 N would hold 103 N·mm on joint 16; the shaft is wound to 288 N·mm "
             "(× safety 1.25): its ring would climb its flanks and could slip a tooth; 37.6 N would hold it")
-        assert done["outcome"] == "done" and c.programmed_tensions()["j16"] == 38.0  # that one holds it
+        assert done["outcome"] == "done" and c.robot.programmed_tensions()["j16"] == 38.0  # that one holds it
     finally:
         session.close()
 
@@ -238,7 +238,7 @@ def test_a_soft_group_found_free_with_its_joint_off_tooth_is_locked_firm_enough_
     against the shaft it wound up, hung on its flanks, the tendon chattered at engage and never
     reached 15 N: 'did not lock at start-up' after every clear, for good. A group with an
     uncertain joint is locked at least at its lock_tension_min_n."""
-    from plc_ctrl.control.goals.kinds import SetStiffness
+    from plc_ctrl.control.goals import SetStiffness
 
     cfg = load_config(config_path("bench_single_unit.yaml"))
     session = Session(cfg, SessionOptions())
@@ -256,7 +256,7 @@ def test_a_soft_group_found_free_with_its_joint_off_tooth_is_locked_firm_enough_
         run(1.0)
         session.submit([SetStiffness("bench", ("j1",), 15.0, "soft")])
         run(1.5)
-        assert c.state == "IDLE" and c.programmed_tensions()["j1"] == 15.0
+        assert c.state == "IDLE" and c.robot.programmed_tensions()["j1"] == 15.0
         node.silenced = True  # an outage: the host holds everything
         run(0.2)
         assert c.state == "FAULT"
@@ -268,7 +268,7 @@ def test_a_soft_group_found_free_with_its_joint_off_tooth_is_locked_firm_enough_
         c.request_clear_faults()
         run(3.0)
         assert c.state == "IDLE", c.fault_reason
-        assert c.programmed_tensions()["j1"] == cfg.group("j1").lock_tension_min_n
+        assert c.robot.programmed_tensions()["j1"] == cfg.group("j1").lock_tension_min_n
         assert chain.engaged[0] and abs(math.degrees(chain.q_rad[0]) - 72.0) < 1e-6  # seated on its tooth
         assert not c.estimate.known("bench", 1)  # found free: still uncertain
     finally:

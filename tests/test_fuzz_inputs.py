@@ -64,7 +64,7 @@ def test_fuzz_cli_prints_json(capsys):
 @pytest.mark.parametrize("q_deg", [10**400, 2**63, 1e300])
 def test_task_data_angles_out_of_any_range_are_refused(q_deg):
     from plc_ctrl.config import load_config
-    from plc_ctrl.tasks import parse_task
+    from plc_ctrl.control.tasks import parse_task
 
     from .conftest import config_path
 
@@ -83,7 +83,7 @@ def test_a_task_refusal_must_name_a_key_path():
 def test_task_strategy_draws_every_step_kind_and_load_form():
     from hypothesis import HealthCheck, given, settings
 
-    from plc_ctrl.tasks import STEP_KINDS
+    from plc_ctrl.control.tasks import step_kinds
 
     seen: set[str] = set()
     loads: set[str] = set()
@@ -101,5 +101,5 @@ def test_task_strategy_draws_every_step_kind_and_load_form():
                 loads.add("mapping" if isinstance(body["load"], dict) else repr(body["load"]))
 
     draw()
-    assert seen == set(STEP_KINDS)
+    assert seen == set(step_kinds())
     assert loads == {"mapping", "None", "'none'"}

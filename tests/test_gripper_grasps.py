@@ -14,7 +14,7 @@ from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.model.stiffness import load_moments_nmm
 from plc_ctrl.sim.loads import Sponge, contact_points_mm, joint_loads
 from plc_ctrl.sim.scenario import load_scenario, parse_scenario
-from plc_ctrl.tasks import load_task
+from plc_ctrl.control.tasks import load_task
 
 from .conftest import CONFIG_DIR, assert_angles_equal, config_path, enabled_sim, lockstep
 
@@ -199,7 +199,7 @@ def test_a_firm_grasp_holds_its_load_ten_seconds_without_tipping(cfg, task, scen
         assert r["uncertain_joints"][chain] == []
         assert_angles_equal(r["q_deg_estimated"][chain], q)
         assert_angles_equal(r["q_deg_true"][chain], q)
-        got = [session.controller.tendons[f"{chain}_j{j}"].target_tension_n for j in (1, 2, 3)]
+        got = [session.controller.robot.tendons[f"{chain}_j{j}"].target_tension_n for j in (1, 2, 3)]
         assert got == pytest.approx(list(tensions), abs=0.01)
     loads = session.sim.chains["left"].loads
     held = [t for t in np.arange(0.0, r["sim_s"], 0.1) if loads[0].scale(t) == 1.0]
@@ -246,6 +246,6 @@ def test_rotation_while_holding_keeps_the_grip_and_the_estimate(cfg, task, right
     assert_angles_equal(r["q_deg_estimated"]["right"], right)
     assert_angles_equal(r["q_deg_true"]["right"], right)
     assert_angles_equal(r["q_deg_true"]["left"], [0, 0, 36])
-    assert session.controller.declared_load["right"].force_n == (0.0, 0.0, -4.9)
+    assert session.controller.robot.declared_load["right"].force_n == (0.0, 0.0, -4.9)
     assert session.sim.chains["right"].loads[0].scale(r["sim_s"]) == 1.0  # still held at the end
     assert checker.shaft_moves > 0

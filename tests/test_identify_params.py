@@ -9,7 +9,7 @@ import pytest
 
 from firmware_protocol import NodeKind, NodeState, ParamId
 from plc_ctrl.config import load_config
-from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.control.safety import node_limits
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 

@@ -12,13 +12,15 @@ import pytest
 
 from plc_ctrl import cli
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import DeclaredLoad, MoveJoint, Reconfigure
-from plc_ctrl.control.overload import choose_order, required_tensions_n, tension_rise_n
+from plc_ctrl.control.goals import DeclaredLoad, MoveJoint, Reconfigure
+from plc_ctrl.control.lever import required_tensions_n
+from plc_ctrl.control.planner import choose_order
+from plc_ctrl.control.tendon_watch import tension_rise_n
 from plc_ctrl.control.planner import plan_reconfiguration
 from plc_ctrl.model import ChainGeometry
 from plc_ctrl.model.stiffness import load_moments_nmm, opening_lever_mm, ring_lift_mm
 from plc_ctrl.sim.loads import ExternalLoad
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import assert_angles_equal, config_path, lockstep
 

@@ -11,9 +11,9 @@ import pytest
 
 from plc_ctrl import cli
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import Reconfigure, RotateJoint
+from plc_ctrl.control.goals import Reconfigure, RotateJoint
 from plc_ctrl.model.kinematics import chain_frames
-from plc_ctrl.tasks import load_task
+from plc_ctrl.control.tasks import load_task
 
 from .conftest import CONFIG_DIR, assert_angles_equal, config_path, lockstep
 

@@ -11,7 +11,7 @@ import pytest
 from plc_ctrl.config import ConfigError, load_config
 from plc_ctrl.sim.pipe import Pipe, conform_step_rad, wall_penetration_mm, wall_push, unit_exits_robot_mm
 from plc_ctrl.sim.scenario import load_scenario, parse_scenario
-from plc_ctrl.tasks import load_task
+from plc_ctrl.control.tasks import load_task
 
 from .conftest import CONFIG_DIR, assert_angles_equal, config_path, lockstep
 

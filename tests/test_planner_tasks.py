@@ -6,7 +6,7 @@ from hypothesis import given, strategies as st
 
 from plc_ctrl.config import load_config
 from plc_ctrl.control.planner import PlanError, plan_reconfiguration, shortest_delta_teeth
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import config_path
 

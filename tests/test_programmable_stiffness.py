@@ -10,8 +10,8 @@ import pytest
 from firmware_protocol import Mode, decode
 from plc_ctrl import cli, daemon
 from plc_ctrl.config import ConfigError, load_config
-from plc_ctrl.control.goals.kinds import MoveJoint, SetStiffness
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.goals import MoveJoint, SetStiffness
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import assert_angles_equal, config_path, lockstep
 

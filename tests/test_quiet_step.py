@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import MoveJoint, SetStiffness, Wait
+from plc_ctrl.control.goals import MoveJoint, SetStiffness, Wait
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.faults import PlantFault
 from plc_ctrl.sim.plant import SimChain

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from plc_ctrl.config import load_config
-from plc_ctrl.control.goals.kinds import Reach, SetStiffness
+from plc_ctrl.control.goals import Reach, SetStiffness
 from plc_ctrl.control.reach import plan_reach
 from plc_ctrl.model.ik import brute_force_nearest
 from plc_ctrl.model.workspace import build_workspace
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import assert_angles_equal, config_path, lockstep
 

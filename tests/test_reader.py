@@ -267,7 +267,7 @@ def test_text_from_a_caller_with_lone_surrogates_is_refused():
 
 def test_the_highest_accepted_tendon_speed_is_one_the_nodes_accept():
     # 66.667 mm/s passed the reader, but 1.5 × 66.667 goes to the node as 100.001 > its 100 mm/s
-    from plc_ctrl.control.controller import MoveJoint
+    from plc_ctrl.control.goals import MoveJoint
 
     from .conftest import lockstep
 

@@ -11,7 +11,8 @@ import yaml
 
 from firmware_protocol import Fault, NodeState, encode
 from plc_ctrl.config import ConfigError, load_config, parse_config
-from plc_ctrl.control.controller import Controller, MoveJoint, Reconfigure, Wait
+from plc_ctrl.control.controller import Controller
+from plc_ctrl.control.goals import MoveJoint, Reconfigure, Wait
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import PlantFault, SimRobot
 

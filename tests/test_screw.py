@@ -12,7 +12,7 @@ import pytest
 from plc_ctrl import daemon
 from plc_ctrl.config import load_config
 from plc_ctrl.sim.scenario import parse_scenario
-from plc_ctrl.tasks import TaskError, parse_task
+from plc_ctrl.control.tasks import TaskError, parse_task
 
 from .conftest import CONFIG_DIR, assert_angles_equal, config_path, lockstep
 

@@ -168,7 +168,7 @@ def test_a_lockstep_run_that_hits_max_sim_s_says_time_limit_reached(capsys):
 
 def test_a_stop_in_progress_says_what_it_waits_for():
     from plc_ctrl.config import load_config
-    from plc_ctrl.control.goals.kinds import MoveJoint
+    from plc_ctrl.control.goals import MoveJoint
     from plc_ctrl.live import waiting_for
     from plc_ctrl.runtime import Session, SessionOptions
 

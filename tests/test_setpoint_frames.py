@@ -42,7 +42,7 @@ def test_a_clamped_setpoint_is_counted_and_said_every_tick_it_is_sent():
         session.tick(k * cfg.period_s)
         k += 1
     g = cfg.chain("arm").groups[2]
-    c.tendons[g.name].hold(safety.max_tendon_position_mm(g) + 0.02)  # (within the tracking tolerance)
+    c.robot.tendons[g.name].hold(safety.max_tendon_position_mm(g) + 0.02)  # (within the tracking tolerance)
     sent, events = [], []
     session._handle_events = lambda evs: events.extend(e for e in evs if e["event"] == "setpoint_clamped")
     for _ in range(5):

@@ -19,7 +19,7 @@ import math
 import pytest
 
 from plc_ctrl.config import RobotConfig, load_config
-from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.faults import PlantFault
 
@@ -121,7 +121,7 @@ class BiasWhileTheRingIsFree:
         self.ended = False
 
     def __call__(self, session, now_s, frames_out) -> None:
-        mover = session.controller.mover_on("arm")
+        mover = session.controller.robot.mover_on("arm")
         if mover is None or self.ended:
             return
         if self.fault is None and mover.phase == "RELEASE" and mover.released:

@@ -12,7 +12,7 @@ import pytest
 from firmware_protocol import Fault
 from plc_ctrl import daemon
 from plc_ctrl.config import ConfigError, load_config
-from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.model.stiffness import joint_loosening_thresholds_n
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.loads import ExternalLoad, Screw
@@ -93,7 +93,7 @@ def _run_logged(session, goals, max_s=10.0):
 def test_host_reports_rings_tipping_while_the_chain_is_still():
     """The detective model: a locked tendon's tension above what its position explains is a ring
     tipped open; a lift of a tooth height or more means its teeth may have let go."""
-    from plc_ctrl.control.controller import Wait
+    from plc_ctrl.control.goals import Wait
 
     cfg = load_config(config_path("five_unit_arm.yaml"))
     session = Session(cfg, SessionOptions())

@@ -9,7 +9,7 @@ import pytest
 
 from firmware_protocol import Fault, NodeState
 from plc_ctrl.config import ConfigError, _Reader, load_config
-from plc_ctrl.control.controller import MoveJoint
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import PlantFault, SimRobot
 from plc_ctrl.sim.faults import parse_plant_fault

@@ -143,7 +143,7 @@ def test_a_stiffness_steps_load_comes_on_when_the_step_is_done():
     ~400 mm tipped all thirteen rings, the tendon stretched to ~260 N, OVER_TENSION latched, and
     with the load still on every clear latched it again — goals stopped for good. The operator
     puts the load on once the robot is set for it."""
-    from plc_ctrl.control.goals.kinds import SLACK, DeclaredLoad, SetStiffness
+    from plc_ctrl.control.goals import SLACK, DeclaredLoad, SetStiffness
 
     mirror = soak.LoadMirror()
     cfg, session = _pipe_session([mirror])
@@ -153,7 +153,7 @@ def test_a_stiffness_steps_load_comes_on_when_the_step_is_done():
         assert c.state == "IDLE"
         load = DeclaredLoad("pipe", (-3.36, -1.21, -0.49), 0)
         goal = SetStiffness("pipe", ("rear", "j14", "j16"), SLACK, "t", load=load)
-        soak.dry_run_from(c).step("stiffness", goal)  # the dry run accepts it (a PlanError otherwise)
+        soak.dry_run_from(c).step(goal)  # the dry run accepts it (a PlanError otherwise)
         session.submit([goal])
         k = _run(session, cfg, k, 0.1)
         assert c.state.startswith("EXECUTING_STIFFNESS") and session.sim.chains["pipe"].loads == []

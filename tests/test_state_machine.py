@@ -11,8 +11,9 @@ from transitions.extensions import HierarchicalMachine
 
 from plc_ctrl import cli, diagram
 from plc_ctrl.config import load_config
-from plc_ctrl.control.controller import MoveJoint, Reconfigure, Wait
-from plc_ctrl.control.states import GOAL_STATES, MOVE_PHASES, RobotModel, make_robot_machine
+from plc_ctrl.control.goals import MoveJoint, Reconfigure, Wait
+from plc_ctrl.control.goals.registry import goal_states
+from plc_ctrl.control.states import MOVE_PHASES, RobotModel, make_robot_machine
 
 from .conftest import ROOT, config_path, lockstep
 
@@ -25,7 +26,7 @@ def _nested_names() -> list[str]:
 
 def test_executing_holds_one_child_per_goal_kind_with_the_move_phases():
     names = set(_nested_names())
-    for kind, phases in GOAL_STATES.items():
+    for kind, phases in goal_states().items():
         assert f"EXECUTING_{kind}" in names
         assert {f"EXECUTING_{kind}_{p}" for p in phases} <= names
     assert {"EXECUTING_RECONFIGURE_RELEASE", "EXECUTING_RECONFIGURE_ROTATE", "EXECUTING_RECONFIGURE_LOCK",

@@ -12,8 +12,8 @@ import pytest
 from firmware_protocol import Frame
 from plc_ctrl import daemon
 from plc_ctrl.config import load_config
-from plc_ctrl.control.controller import MoveJoint, Reconfigure
-from plc_ctrl.tasks import load_task
+from plc_ctrl.control.goals import MoveJoint, Reconfigure
+from plc_ctrl.control.tasks import load_task
 
 from .conftest import CONFIG_DIR, RealtimeDaemon, assert_angles_equal, config_path, lockstep
 

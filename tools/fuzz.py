@@ -52,14 +52,15 @@ import firmware_protocol as fp
 from firmware_protocol import Frame
 from plc_ctrl.busload import check_bus_budget
 from plc_ctrl.config import RESERVED_TENSIONS, ChainConfig, ConfigError, RobotConfig, load_config, parse_config
-from plc_ctrl.control.controller import Controller, MoveJoint
+from plc_ctrl.control.controller import Controller
+from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.model.kinematics import chain_fk
 from plc_ctrl.reader import MAX_MESSAGE, parse_yaml, parse_yaml_bytes
 from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.scenario import apply_to_sim, check_scenario, parse_scenario
-from plc_ctrl.tasks import STEP_KINDS, parse_task
+from plc_ctrl.control.tasks import parse_task, step_kinds
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "config"
@@ -253,7 +254,7 @@ def _step_body(draw, cfg: RobotConfig, chain: ChainConfig, kind: str, m=mostly) 
 
 STEP_WEIGHTS = ["reconfigure", "move_joint", "move_joint", "rotate_joint", "rotate_joint", "wait", "stiffness",
                 "stiffness", "set_estimate", "locate", "reach", "screw"]
-assert set(STEP_WEIGHTS) == set(STEP_KINDS), "every step kind of the task format is fuzzed"
+assert set(STEP_WEIGHTS) == set(step_kinds()), "every step kind of the task format is fuzzed"
 
 
 @st.composite
@@ -265,7 +266,7 @@ def task_data(draw, cfg: RobotConfig, hostile: bool = True) -> dict:
     for _ in range(draw(st.integers(0 if hostile else 1, 4))):
         chain = draw(st.sampled_from(cfg.chains))
         kind = draw(mostly(st.sampled_from(STEP_WEIGHTS), odds=30) if hostile else st.sampled_from(STEP_WEIGHTS))
-        if not isinstance(kind, str) or kind not in STEP_KINDS:
+        if not isinstance(kind, str) or kind not in step_kinds():
             steps.append({kind: {}} if isinstance(kind, str) else kind)
             continue
         body = _step_body(draw, cfg, chain, kind, mostly if hostile else always)

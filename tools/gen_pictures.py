@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 from plc_ctrl import pictures  # noqa: E402
 from plc_ctrl.config import load_config  # noqa: E402
 from plc_ctrl.plans import build_plan  # noqa: E402
-from plc_ctrl.tasks import load_task  # noqa: E402
+from plc_ctrl.control.tasks import load_task  # noqa: E402
 
 # a task file's name starts with the robot it is written for
 ROBOT_OF_PREFIX = {"arm": "five_unit_arm", "gripper": "gripper", "pipe": "pipe_robot"}

@@ -51,7 +51,7 @@ import numpy as np
 import firmware_protocol as fp
 from plc_ctrl.config import ChainConfig, RobotConfig, load_config
 from plc_ctrl.control.controller import Controller
-from plc_ctrl.control.goals.kinds import (
+from plc_ctrl.control.goals import (
     AUTO,
     KEEP_LOAD,
     SLACK,
@@ -72,7 +72,7 @@ from plc_ctrl.runtime import Session, SessionOptions
 from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.loads import ExternalLoad
-from plc_ctrl.tasks.dryrun import DryRun
+from plc_ctrl.control.dryrun import DryRun
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "config"
@@ -219,7 +219,7 @@ class LoadMirror:
         c = session.controller
         if self.pending:
             self._settle(session, c.goal_records)
-        declared = c.declared_load
+        declared = c.robot.declared_load
         if declared == self.last:
             return
         stiffening = c.state.startswith("EXECUTING_STIFFNESS")
@@ -282,8 +282,8 @@ class EventCounter:
 def dry_run_from(c: Controller) -> DryRun:
     """The task dry run, started where the robot is: its estimate, programmed tensions, load."""
     dry = DryRun(c.cfg, c.estimate)
-    dry.tension = dict(c.programmed_tensions_or_slack())
-    dry.load = dict(c.declared_load)
+    dry.tension = dict(c.robot.programmed_tensions_or_slack())
+    dry.load = dict(c.robot.declared_load)
     return dry
 
 
@@ -340,7 +340,7 @@ class GoalMaker:
         dry = dry_run_from(c)
         try:
             for g in goals:
-                dry.step(goal_kind(g), g)
+                dry.step(g)
         except PlanError as e:
             return str(e)
         return None
@@ -415,13 +415,13 @@ class GoalMaker:
             force = direction / np.linalg.norm(direction) * rng.uniform(0.5, MAX_LOAD_N)
             load = DeclaredLoad(chain.name, tuple(round(float(x), 2) for x in force),
                                 int(rng.integers(0, chain.n_joints + 1)))
-        elif u < 0.2 and c.declared_load:
+        elif u < 0.2 and c.robot.declared_load:
             load = None  # (on a wait, which names no chain: every chain's load goes)
         return type(g)(**{**g.__dict__, "where": self._where(i), "load": load})
 
     # -- recovery ----------------------------------------------------------------------------
     def _weak(self, c: Controller, g) -> bool:
-        t = c.programmed_tensions_or_slack()[g.name]
+        t = c.robot.programmed_tensions_or_slack()[g.name]
         return t == SLACK or t < g.lock_tension_min_n
 
     def _look(self, c: Controller, sim: SimRobot, chain: ChainConfig) -> SetEstimate | None:
@@ -591,7 +591,7 @@ def kept_lengths(s: Soak) -> dict[str, int]:
     c, sim = s.c, s.session.sim
     dropped = c.records_dropped()
     return {"goal_records": len(c.goal_records), "goal_records_dropped": dropped["goals"],
-            "robot_history": len(c.robot.history), "robot_history_dropped": dropped["robot_states"],
+            "robot_history": len(c.machine.history), "robot_history_dropped": dropped["robot_states"],
             "joint_history": sum(len(m.history) for m in c.joints.values()),
             "joint_history_dropped": dropped["joint_states"],
             **{f"sim_{k}": sum(len(getattr(ch, k)) for ch in sim.chains.values())

@@ -30,7 +30,7 @@ from .tendons import tension_tolerance_n
 from .trajectory import AxisLimits, Move
 
 if TYPE_CHECKING:
-    from .controller import Controller
+    from .robot import Robot
 
 PENDING = ("locking", "settling", "seating")
 SEAT_TURN_TEETH = 0.55  # how far a seat may turn: past the next gap whichever side the ring sits
@@ -47,25 +47,25 @@ class _Seat:
 
 
 class Locking:
-    def __init__(self, ctl: "Controller"):
-        self.ctl = ctl
+    def __init__(self, robot: "Robot"):
+        self.robot = robot
         self._seats: dict[str, _Seat] = {}
         self.seat_direction: dict[str, int] = {}  # group → which way a seat turns (default +1)
 
     def advance(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float, since_s: float) -> str:
         """One tick of a lock begun with ``lock_group`` at ``since_s``."""
-        ctl = self.ctl
-        drv, mon = ctl.tendons[g.name], ctl.nodes[g.node_id]
-        t = ctl.tension(g)
+        robot = self.robot
+        drv, mon = robot.tendons[g.name], robot.nodes[g.node_id]
+        t = robot.tension(g)
         if g.name in self._seats:
             return self._advance_seat(chain, g, now_s)
         if drv.ramp_kind == "lock":
             if drv.ramp_done(now_s) and drv.lock_reached(t):
-                pos = ctl.tendon_position(g)
+                pos = robot.tendon_position(g)
                 drv.hold(pos if pos is not None else drv.expected_position_mm(t))
                 drv.settle_from = mon.samples
                 return "settling"
-            if now_s - since_s > drv.ramp_duration_s() + ctl.cfg.safety.lock_timeout_s:
+            if now_s - since_s > drv.ramp_duration_s() + robot.cfg.safety.lock_timeout_s:
                 return (f"chain {chain.name!r}: tendon {g.name!r} did not reach {drv.target_tension_n:g} N "
                         f"(tension {t:.1f} N)")
             return "locking"
@@ -79,21 +79,21 @@ class Locking:
 
     def short_mm(self, g: TendonGroupConfig) -> float | None:
         """How far the actuator sits short of where meshed rings put it at the measured tension."""
-        pos = self.ctl.tendon_position(g)
-        return None if pos is None else self.ctl.tendons[g.name].expected_position_mm(self.ctl.tension(g)) - pos
+        pos = self.robot.tendon_position(g)
+        return None if pos is None else self.robot.tendons[g.name].expected_position_mm(self.robot.tension(g)) - pos
 
     def _verify(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> str:
-        ctl = self.ctl
+        robot = self.robot
         short = self.short_mm(g)
         if short is None:
             return "locked"
-        t = ctl.tension(g)
-        h = ctl.watch.tooth_height_mm(g)
-        limit_mm = len(g.joints) * h + ctl.cfg.safety.tendon_tracking_tolerance_mm
+        t = robot.tension(g)
+        h = robot.watch.tooth_height_mm(g)
+        limit_mm = len(g.joints) * h + robot.cfg.safety.tendon_tracking_tolerance_mm
         if short > limit_mm:
-            ctl.doubt(chain.name, g.joints, f"tendon {g.name!r} position and tension disagree", now_s)
+            robot.doubt(chain.name, g.joints, f"tendon {g.name!r} position and tension disagree", now_s)
             return (f"chain {chain.name!r} tendon {g.name!r}: it reads {t:.1f} N, which meshed rings give at "
-                    f"{ctl.tendons[g.name].expected_position_mm(t):.2f} mm, {short:.2f} mm further than the "
+                    f"{robot.tendons[g.name].expected_position_mm(t):.2f} mm, {short:.2f} mm further than the "
                     f"actuator is: more than its rings' tooth height explains ({limit_mm:.2f} mm): a stuck "
                     f"actuator or a lying load cell?")
         # rings a little up their flanks (a pipe's wall holding their units): locked. A group of
@@ -101,18 +101,18 @@ class Locking:
         accept_mm = h if g.is_multi_joint else 0.5 * h
         if short <= accept_mm:
             if short > 0.0:
-                tare = ctl.watch.tare(g)
+                tare = robot.watch.tare(g)
                 if tare > 0.0:
-                    ctl.event("relock_on_flanks", chain=chain.name, group=g.name, short_mm=round(short, 3),
+                    robot.event("relock_on_flanks", chain=chain.name, group=g.name, short_mm=round(short, 3),
                               tare_n=round(tare, 2))
             return "locked"
-        ctl.doubt(chain.name, g.joints, f"relocked tooth on tooth: tendon {g.name!r} {short:.2f} mm short of its "
+        robot.doubt(chain.name, g.joints, f"relocked tooth on tooth: tendon {g.name!r} {short:.2f} mm short of its "
                   f"meshed position at {t:.1f} N", now_s)
-        ctl.event("relock_tooth_on_tooth", level="warning", chain=chain.name, group=g.name, joints=list(g.joints),
+        robot.event("relock_tooth_on_tooth", level="warning", chain=chain.name, group=g.name, joints=list(g.joints),
                   short_mm=round(short, 3), tension_n=round(t, 2))
         why = self._why_not_seatable(chain, g)
         if why:
-            ctl.event("seat_not_possible", level="warning", chain=chain.name, group=g.name, why=why)
+            robot.event("seat_not_possible", level="warning", chain=chain.name, group=g.name, why=why)
             return "locked"  # pressed but not meshed: the watch sees it lifted, and it holds no move
         self._start_seat(chain, g, now_s)
         return "seating"
@@ -122,45 +122,45 @@ class Locking:
             return f"group {g.name!r} serves joints {list(g.joints)}: they cannot be turned one at a time"
         for other in chain.groups:
             if other.name != g.name:
-                why = self.ctl.why_group_not_holding(chain, other)
+                why = self.robot.why_group_not_holding(chain, other)
                 if why:
                     return why
         return None
 
     def _start_seat(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> None:
-        ctl = self.ctl
+        robot = self.robot
         j = g.joints[0]
-        drv = ctl.tendons[g.name]
+        drv = robot.tendons[g.name]
         drv.mode, drv.tension_n = Mode.TENSION, drv.target_tension_n  # keep it pressed while it turns
         drv.position_mm = safety.max_tendon_position_mm(g)
-        jm = ctl.joints[(chain.name, j)]
+        jm = robot.joints[(chain.name, j)]
         if jm.state == "LOCKING":  # type: ignore[attr-defined]
             jm.seat()  # type: ignore[attr-defined]
         s = chain.shaft
         limits = AxisLimits(SEAT_SPEED_FRACTION * s.max_speed_rad_s, s.max_accel_rad_s2, s.max_jerk_rad_s3)
-        start = ctl.shaft_angle(chain)
-        ctl.shaft_cmd_rad[chain.name] = start
+        start = robot.shaft_angle(chain)
+        robot.shaft_cmd_rad[chain.name] = start
         direction = self.seat_direction.get(g.name, 1)  # a screw's ring is seated backing off the screw
         move = Move(start, start + direction * SEAT_TURN_TEETH * chain.tooth_rad, limits, now_s)
-        self._seats[g.name] = _Seat(j, move, start, ctl.estimate.q_rad[chain.name][j - 1])
-        ctl.event("seating", chain=chain.name, joint=j, group=g.name, state="ROTATING")
+        self._seats[g.name] = _Seat(j, move, start, robot.estimate.q_rad[chain.name][j - 1])
+        robot.event("seating", chain=chain.name, joint=j, group=g.name, state="ROTATING")
 
     def _advance_seat(self, chain: ChainConfig, g: TendonGroupConfig, now_s: float) -> str:
-        ctl = self.ctl
+        robot = self.robot
         seat = self._seats[g.name]
-        measured = ctl.shaft_angle(chain)
-        ctl.estimate.q_rad[chain.name][seat.joint - 1] = seat.joint_start_rad + (measured - seat.shaft_start_rad)
+        measured = robot.shaft_angle(chain)
+        robot.estimate.q_rad[chain.name][seat.joint - 1] = seat.joint_start_rad + (measured - seat.shaft_start_rad)
         short = self.short_mm(g)
-        seat.dropped = seat.dropped + 1 if short is not None and short <= 0.5 * ctl.watch.tooth_height_mm(g) else 0
+        seat.dropped = seat.dropped + 1 if short is not None and short <= 0.5 * robot.watch.tooth_height_mm(g) else 0
         if seat.dropped >= 2:  # the ring is in a gap: stop, and lock again (the tendon is a tooth longer)
             del self._seats[g.name]
-            ctl.shaft_cmd_rad[chain.name] = measured
-            ctl.joints[(chain.name, seat.joint)].lock()  # type: ignore[attr-defined]
-            ctl.tendons[g.name].start_lock(now_s, ctl.tension(g))
-            ctl.event("seated", chain=chain.name, joint=seat.joint,
+            robot.shaft_cmd_rad[chain.name] = measured
+            robot.joints[(chain.name, seat.joint)].lock()  # type: ignore[attr-defined]
+            robot.tendons[g.name].start_lock(now_s, robot.tension(g))
+            robot.event("seated", chain=chain.name, joint=seat.joint,
                       turned_deg=round(math.degrees(measured - seat.shaft_start_rad), 3))
             return "locking"
-        ctl.shaft_cmd_rad[chain.name] = seat.move.position_at(now_s)
+        robot.shaft_cmd_rad[chain.name] = seat.move.position_at(now_s)
         if seat.move.done(now_s) and now_s - seat.move.start_s > seat.move.duration_s + 0.5:
             del self._seats[g.name]
             return (f"chain {chain.name!r} joint {seat.joint}: its ring did not seat within "
@@ -169,7 +169,7 @@ class Locking:
 
     def seating(self, chain: str) -> bool:
         """A ring of this chain is being seated (the shaft turns it against its pressed teeth)."""
-        return any(self.ctl.cfg.chain_of_group(g).name == chain for g in self._seats)
+        return any(self.robot.cfg.chain_of_group(g).name == chain for g in self._seats)
 
     def drop(self) -> None:
         """A fault: any seat in progress ends where it is (its joint is uncertain already)."""

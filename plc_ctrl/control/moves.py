@@ -33,7 +33,7 @@ from .planner import JointMove
 from .trajectory import AxisLimits, Move
 
 if TYPE_CHECKING:
-    from .controller import Controller
+    from .robot import Robot
 
 
 def shaft_limits(chain: ChainConfig) -> AxisLimits:
@@ -46,7 +46,7 @@ class JointMover:
     """Runs one :class:`JointMove`; ``kind`` is the goal's state whose phases it enters
     (RECONFIGURE, REACH, TURN), or None when several chains move at once."""
 
-    ctl: "Controller"
+    robot: "Robot"
     move: JointMove
     kind: str | None
     phase: str = ""
@@ -67,7 +67,7 @@ class JointMover:
 
     @property
     def chain(self) -> ChainConfig:
-        return self.ctl.cfg.chain(self.move.chain)
+        return self.robot.cfg.chain(self.move.chain)
 
     @property
     def group(self) -> TendonGroupConfig:
@@ -84,7 +84,7 @@ class JointMover:
         if not self.torque_trusted:
             return 0.0
         chain = self.chain
-        return (self.ctl.shaft_torque(chain) - self.release_torque_nmm) / chain.shaft.torsional_stiffness_nmm_per_rad
+        return (self.robot.shaft_torque(chain) - self.release_torque_nmm) / chain.shaft.torsional_stiffness_nmm_per_rad
 
     def blocked_by(self) -> str | None:
         """Why this move may not start now (another group of the chain does not hold), or None."""
@@ -92,7 +92,7 @@ class JointMover:
         for other in chain.groups:
             if other.name == group.name:
                 continue
-            why = self.ctl.why_group_not_holding(chain, other)
+            why = self.robot.why_group_not_holding(chain, other)
             if why:
                 return f"chain {chain.name!r}: cannot move joint {self.move.joint}: {why}"
         return None
@@ -101,12 +101,12 @@ class JointMover:
         self.phase = phase
         self.phase_start_s = now_s
         if self.kind is not None:  # (None: one of several chains moving at once)
-            self.ctl.enter_phase(self.kind, phase)
+            self.robot.enter_phase(self.kind, phase)
 
     def begin(self, now_s: float) -> None:
-        ctl, mv = self.ctl, self.move
-        ctl.estimate.in_motion.add((mv.chain, mv.joint))
-        self.journal_seq = ctl.journal("move_begins")
+        robot, mv = self.robot, self.move
+        robot.estimate.in_motion.add((mv.chain, mv.joint))
+        self.journal_seq = robot.journal("move_begins")
         self._enter("RELEASE", now_s)
 
     def tick(self, now_s: float) -> None:
@@ -119,49 +119,49 @@ class JointMover:
             return
         mv = self.move
         reason = f"fault during its move ({self.phase.lower()} phase): its angle is dead-reckoned up to the fault"
-        self.ctl.doubt(mv.chain, self.group.joints, reason, now_s)
+        self.robot.doubt(mv.chain, self.group.joints, reason, now_s)
 
     # -- phases --------------------------------------------------------------------------------
     def _tick_release(self, now_s: float) -> None:
-        ctl, mv, group, chain = self.ctl, self.move, self.group, self.chain
-        sfty = ctl.cfg.safety
+        robot, mv, group, chain = self.robot, self.move, self.group, self.chain
+        sfty = robot.cfg.safety
         if not self.released:
-            if not ctl.journal_durable(self.journal_seq):
+            if not robot.journal_durable(self.journal_seq):
                 if now_s - self.phase_start_s > sfty.journal_timeout_s:
-                    ctl.fault(f"chain {chain.name!r} joint {mv.joint}: the journal did not confirm the move within "
-                              f"{sfty.journal_timeout_s:g} s ({ctl.journal_problem() or 'no answer'}): not releasing")
+                    robot.fault(f"chain {chain.name!r} joint {mv.joint}: the journal did not confirm the move within "
+                              f"{sfty.journal_timeout_s:g} s ({robot.journal_problem() or 'no answer'}): not releasing")
                 return
             self.released = True
             self.phase_start_s = now_s
-            self.release_joint_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
-            self.release_shaft_rad = ctl.shaft_angle(chain)
-            self.release_torque_nmm = ctl.shaft_torque(chain)
-            ctl.release_group(chain, group, now_s)
-            ctl.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
+            self.release_joint_rad = robot.estimate.q_rad[chain.name][mv.joint - 1]
+            self.release_shaft_rad = robot.shaft_angle(chain)
+            self.release_torque_nmm = robot.shaft_torque(chain)
+            robot.release_group(chain, group, now_s)
+            robot.event("joint_release", chain=chain.name, joint=mv.joint, group=group.name, state="LOOSENING",
                       delta_teeth=mv.delta_teeth)
         self._count_far_end()  # a wound shaft turns the joint as its ring lets go
-        drv = ctl.tendons[group.name]
+        drv = robot.tendons[group.name]
         elapsed = now_s - self.phase_start_s
-        if drv.ramp_done(now_s) and ctl.tension(group) < sfty.free_tension_n:
+        if drv.ramp_done(now_s) and robot.tension(group) < sfty.free_tension_n:
             for j in group.joints:
-                jm = ctl.joints[(chain.name, j)]
+                jm = robot.joints[(chain.name, j)]
                 if jm.state == "LOOSENING":  # type: ignore[attr-defined]
                     jm.freed()  # type: ignore[attr-defined]
             self._start_rotation(now_s)
         elif elapsed > drv.ramp_duration_s() + sfty.release_timeout_s:
-            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not release "
-                      f"(tension {ctl.tension(group):.1f} N ≥ {sfty.free_tension_n:g} N)")
+            robot.fault(f"chain {chain.name!r} joint {mv.joint}: tendon {group.name!r} did not release "
+                      f"(tension {robot.tension(group):.1f} N ≥ {sfty.free_tension_n:g} N)")
 
     def _start_rotation(self, now_s: float) -> None:
-        ctl, mv, chain = self.ctl, self.move, self.chain
-        self.shaft_start_rad = ctl.shaft_angle(chain)
-        self.joint_start_rad = ctl.estimate.q_rad[chain.name][mv.joint - 1]
+        robot, mv, chain = self.robot, self.move, self.chain
+        self.shaft_start_rad = robot.shaft_angle(chain)
+        self.joint_start_rad = robot.estimate.q_rad[chain.name][mv.joint - 1]
         # to the planned tooth from where the joint is now (the shaft's wind-up may have turned it) —
         # unless the torque reading says it unwound more than the shaft can hold: then the reading
         # is wrong, and turning on it would drive the joint off its plan
         unwound_rad = -self.wound_since_release_rad()
         if abs(unwound_rad) > self._storable_wind_up_rad():
-            ctl.doubt(chain.name, [mv.joint], f"the shaft's torque reading says it unwound {math.degrees(abs(unwound_rad)):.1f}° "
+            robot.doubt(chain.name, [mv.joint], f"the shaft's torque reading says it unwound {math.degrees(abs(unwound_rad)):.1f}° "
                       f"as the ring let go, more than the shaft can hold ({math.degrees(self._storable_wind_up_rad()):.1f}°)", now_s)
             unwound_rad = 0.0
             self.torque_trusted = False
@@ -169,28 +169,28 @@ class JointMover:
         self.shaft_target_rad = self.shaft_start_rad + mv.delta_rad - unwound_rad
         # the commanded shaft may differ from the measured one by the tracking error: start from
         # the measured angle (after a clear, too), so the command never jumps
-        ctl.shaft_cmd_rad[chain.name] = self.shaft_start_rad
+        robot.shaft_cmd_rad[chain.name] = self.shaft_start_rad
         self.shaft_move = Move(self.shaft_start_rad, self.shaft_target_rad, shaft_limits(chain), now_s)
-        ctl.joints[(chain.name, mv.joint)].rotate()  # type: ignore[attr-defined]
+        robot.joints[(chain.name, mv.joint)].rotate()  # type: ignore[attr-defined]
         self._enter("ROTATE", now_s)
-        ctl.event("joint_rotate", chain=chain.name, joint=mv.joint, state="ROTATING",
+        robot.event("joint_rotate", chain=chain.name, joint=mv.joint, state="ROTATING",
                   delta_deg=round(math.degrees(mv.delta_rad), 6))
 
     def _tick_rotate(self, now_s: float) -> None:
-        ctl, mv, chain = self.ctl, self.move, self.chain
+        robot, mv, chain = self.robot, self.move, self.chain
         assert self.shaft_move is not None
-        ctl.shaft_cmd_rad[chain.name] = self.shaft_move.position_at(now_s)
-        measured = ctl.shaft_angle(chain)
+        robot.shaft_cmd_rad[chain.name] = self.shaft_move.position_at(now_s)
+        measured = robot.shaft_angle(chain)
         self._dead_reckon()
-        settled = self.shaft_move.done(now_s) and ctl.last_shaft_sent.get(chain.name) == self.shaft_target_rad
+        settled = self.shaft_move.done(now_s) and robot.last_shaft_sent.get(chain.name) == self.shaft_target_rad
         if settled and abs(measured - self.shaft_target_rad) <= chain.shaft.position_tolerance_rad:
             group = self.group
             self.turned_shaft_rad = measured
-            ctl.lock_group(chain, group, now_s)
+            robot.lock_group(chain, group, now_s)
             self._enter("LOCK", now_s)
-            ctl.event("joint_lock", chain=chain.name, joint=mv.joint, state="LOCKING")
-        elif now_s - self.phase_start_s > self.shaft_move.duration_s + ctl.cfg.safety.rotate_timeout_s:
-            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
+            robot.event("joint_lock", chain=chain.name, joint=mv.joint, state="LOCKING")
+        elif now_s - self.phase_start_s > self.shaft_move.duration_s + robot.cfg.safety.rotate_timeout_s:
+            robot.fault(f"chain {chain.name!r} joint {mv.joint}: shaft did not reach "
                       f"{math.degrees(self.shaft_target_rad):.2f}° (at {math.degrees(measured):.2f}°)")
 
     def _storable_wind_up_rad(self) -> float:
@@ -203,9 +203,9 @@ class JointMover:
         """From the moment its ring begins to let go until it meshes, the joint turns with the shaft's
         far end: whatever turns it (the motor, the shaft unwinding, a hand, a load) shows in the
         measured shaft angle and torque."""
-        ctl, mv, chain = self.ctl, self.move, self.chain
+        robot, mv, chain = self.robot, self.move, self.chain
         wound_rad = self.wound_since_release_rad()
-        ctl.estimate.q_rad[chain.name][mv.joint - 1] = (self.release_joint_rad + (ctl.shaft_angle(chain) - self.release_shaft_rad)
+        robot.estimate.q_rad[chain.name][mv.joint - 1] = (self.release_joint_rad + (robot.shaft_angle(chain) - self.release_shaft_rad)
                                                          - wound_rad)
         self.torque_reliance_rad = abs(wound_rad)
 
@@ -216,9 +216,9 @@ class JointMover:
         """The motor holds while the ring relocks: if it moved, something turned the joint then."""
         if self.turned_shaft_rad is None:
             return
-        moved = abs(self.ctl.shaft_angle(self.chain) - self.turned_shaft_rad)
+        moved = abs(self.robot.shaft_angle(self.chain) - self.turned_shaft_rad)
         if moved > self.chain.shaft.position_tolerance_rad:
-            self.ctl.doubt(self.move.chain, [self.move.joint],
+            self.robot.doubt(self.move.chain, [self.move.joint],
                            f"turned while its ring relocked (the shaft moved {math.degrees(moved):.1f}° after the "
                            f"turn ended)", now_s)
 
@@ -234,40 +234,40 @@ class JointMover:
         it cams back onto the planned tooth, or (beyond the capture window) onto a neighbour with the
         count a quarter tooth or more off it. Only a shaft that holds 3/8 of a tooth or more (none of
         the shipped robots: 4.3-9.7°) leaves a claim resting on the reading being right."""
-        ctl, mv, chain = self.ctl, self.move, self.chain
+        robot, mv, chain = self.robot, self.move, self.chain
         quarter = 0.25 * chain.tooth_rad
         wound_rad = self.torque_reliance_rad  # from the sample the count last used (not this tick's)
-        off_rad = ctl.estimate.off_tooth_rad(chain.name, mv.joint)
+        off_rad = robot.estimate.off_tooth_rad(chain.name, mv.joint)
         if wound_rad >= quarter:
-            ctl.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for "
+            robot.doubt(chain.name, [mv.joint], f"its count rests on the shaft's torque reading for "
                       f"{math.degrees(wound_rad):.1f}° (the shaft's wind-up changed by "
                       f"{wound_rad * chain.shaft.torsional_stiffness_nmm_per_rad:.0f} N·mm since its ring let go)", now_s)
         elif off_rad >= quarter:
-            ctl.doubt(chain.name, [mv.joint], f"its count was {math.degrees(off_rad):.1f}° off its tooth when its "
-                      f"ring meshed (shaft torque {ctl.shaft_torque(chain):.0f} N·mm): the shaft's angle or torque "
+            robot.doubt(chain.name, [mv.joint], f"its count was {math.degrees(off_rad):.1f}° off its tooth when its "
+                      f"ring meshed (shaft torque {robot.shaft_torque(chain):.0f} N·mm): the shaft's angle or torque "
                       f"reading is off", now_s)
 
     def _tick_lock(self, now_s: float) -> None:
         self._dead_reckon()
-        progress = self.ctl.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
+        progress = self.robot.advance_lock(self.chain, self.group, now_s, self.phase_start_s)
         if progress in ("settling", "seating"):
             self._enter("VERIFY", now_s)
         elif progress != "locking":
-            self.ctl.fault(f"joint {self.move.joint}: {progress}")
+            self.robot.fault(f"joint {self.move.joint}: {progress}")
 
     def _tick_verify(self, now_s: float) -> None:
-        ctl, mv, chain, group = self.ctl, self.move, self.chain, self.group
-        progress = ctl.advance_lock(chain, group, now_s, self.phase_start_s)
+        robot, mv, chain, group = self.robot, self.move, self.chain, self.group
+        progress = robot.advance_lock(chain, group, now_s, self.phase_start_s)
         if progress in PENDING:
             return
         if progress != "locked":
-            ctl.fault(f"joint {mv.joint}: {progress}")
+            robot.fault(f"joint {mv.joint}: {progress}")
             return
         self._check_still_after_turn(now_s)
         self._check_count_on_tooth(now_s)
-        teeth = ctl.commit_lock(chain, group, now_s)
+        teeth = robot.commit_lock(chain, group, now_s)
         self.done = True
         if teeth[mv.joint] != mv.to_tooth:
-            ctl.doubt(chain.name, [mv.joint], f"relocked at tooth {teeth[mv.joint]}, planned {mv.to_tooth}", now_s)
-            ctl.fault(f"chain {chain.name!r} joint {mv.joint}: relocked at tooth {teeth[mv.joint]} "
+            robot.doubt(chain.name, [mv.joint], f"relocked at tooth {teeth[mv.joint]}, planned {mv.to_tooth}", now_s)
+            robot.fault(f"chain {chain.name!r} joint {mv.joint}: relocked at tooth {teeth[mv.joint]} "
                       f"({teeth[mv.joint] * 360 / chain.teeth:g}°), expected tooth {mv.to_tooth}")

@@ -329,6 +329,25 @@ class NodeSupervisor:
         self._phase_since_s = now_s
         self._clearing = True
 
+    def plausible_shaft(self, mon: NodeMonitor, s: dict[str, Any], now_s: float, chain: Any) -> bool:
+        """A shaft angle the dead reckoning counts from must be one the motor can have reached:
+        a sample that jumps from both the last taken and the last received one is a spike, and is
+        refused (a real jump is taken one sample later, when the next agrees with it)."""
+        prev = mon.last_received.get("angle_rad")
+        mon.last_received = s
+        taken = mon.status.get("angle_rad")
+        if taken is None or prev is None:
+            return True
+        dt = max(now_s - mon.last_status_s, 1.0 / self.cfg.bus.status_rate_hz)
+        reach = 2.0 * chain.shaft.max_speed_rad_s * dt + chain.shaft.position_tolerance_rad
+        a = float(s["angle_rad"])
+        if abs(a - float(taken)) <= reach or abs(a - float(prev)) <= reach:
+            return True
+        mon.implausible += 1
+        self._event("implausible_sample", level="warning", node=mon.node_id, name=mon.name, angle_rad=a,
+                   last_rad=round(float(taken), 5))
+        return False
+
     # -- health, every tick once configured -----------------------------------------------------
     def health(self, now_s: float, top_state: str) -> str | None:
         if top_state in ("PREPARING", "IDLE", "EXECUTING"):  # every node must be OPERATIONAL, no faults
@@ -360,3 +379,36 @@ class NodeSupervisor:
             if mon.faults and top_state != "ENABLING":  # a clear takes a heartbeat to show
                 return f"{mon.who} reports faults {fault_names(mon.faults)}"
         return None
+
+
+# A gap between two ticks longer than HOST_STALL_PERIODS periods and a quarter of the node watchdog
+# is a host stall (the process was stopped, starved or paged out), said as an event; a fault within
+# HOST_STALL_BLAME_S after it names it.
+HOST_STALL_PERIODS = 5
+HOST_STALL_WATCHDOG_SHARE = 0.25
+HOST_STALL_BLAME_S = 1.0
+
+
+class HostStall:
+    """What the controller sees of a host stall: the gap between two ticks' times (its clock
+    alone: deterministic). A node's fault soon after one (its watchdog, a late heartbeat) names it."""
+
+    def __init__(self, cfg: RobotConfig, event: Callable[..., None]):
+        self.cfg = cfg
+        self.event = event
+        self.last: tuple[float, float] | None = None  # the last stall: (no tick from, to) s
+        self.gap_s = max(HOST_STALL_PERIODS * cfg.period_s, HOST_STALL_WATCHDOG_SHARE * cfg.bus.node_watchdog_s)
+
+    def between_ticks(self, from_s: float, to_s: float) -> None:
+        if to_s - from_s > self.gap_s:
+            self.last = (from_s, to_s)
+            self.event("host_stall", level="warning", no_tick_ms=round((to_s - from_s) * 1e3, 1),
+                       since_t=round(from_s, 6), node_watchdog_s=self.cfg.bus.node_watchdog_s)
+
+    def blame(self, reason: str, now_s: float) -> str:
+        """A node's fault soon after a stall: the stall is named."""
+        if self.last is None or now_s - self.last[1] > HOST_STALL_BLAME_S or not reason.startswith("node "):
+            return reason
+        a, b = self.last
+        return (f"{reason} — after a host stall: no control tick for {(b - a) * 1e3:.1f} ms (t={a:.3f}–{b:.3f} s; "
+                f"the nodes' watchdogs trip at {self.cfg.bus.node_watchdog_s * 1e3:g} ms)")

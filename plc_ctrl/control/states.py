@@ -26,6 +26,7 @@ from typing import Any
 from transitions import Machine
 from transitions.extensions import HierarchicalMachine
 
+from .goals.registry import goal_states
 from .recent import Recent
 
 JOINT_STATES = ["LOCKED", "LOOSENING", "FREE", "ROTATING", "LOCKING"]
@@ -53,21 +54,12 @@ JOINT_TRANSITIONS = [
 # the phases of one joint move, as children of the goal kinds that move joints
 MOVE_PHASES = ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
 SCREW_PHASES = ["RELEASE", "DRIVE", "LOCK", "VERIFY"]  # a screw: the turn is a torque-limited drive
-# EXECUTING's children, one per goal kind, with their phases (a kind without phases is a leaf).
-# A state name cannot hold the separator, so each is one word: reconfigure and move_joint →
-# RECONFIGURE (absolute targets), reach → REACH (a tool-tip target, by IK), rotate_joint → TURN
-# (a relative turn, allowed on an uncertain joint), screw → SCREW, stiffness → STIFFNESS, wait → WAIT,
+# EXECUTING's children, one per goal kind, with their phases (a kind without phases is a leaf),
+# come from the goal registry (goals/registry.py: each kind's executor names its state). A state
+# name cannot hold the separator, so each is one word: reconfigure and move_joint → RECONFIGURE
+# (absolute targets), reach → REACH (a tool-tip target, by IK), rotate_joint → TURN (a relative
+# turn, allowed on an uncertain joint), screw → SCREW, stiffness → STIFFNESS, wait → WAIT,
 # set_estimate → ESTIMATE, locate → LOCATE.
-GOAL_STATES: dict[str, list[str]] = {
-    "RECONFIGURE": MOVE_PHASES,
-    "REACH": MOVE_PHASES,
-    "TURN": MOVE_PHASES,
-    "SCREW": SCREW_PHASES,
-    "STIFFNESS": [],
-    "WAIT": [],
-    "ESTIMATE": [],
-    "LOCATE": [],
-}
 TOP_STATES = ["CONNECTING", "CONFIGURING", "ENABLING", "PREPARING", "IDLE", "EXECUTING", "STOPPING", "STOPPED",
               "FAULT"]
 
@@ -78,7 +70,7 @@ def robot_states() -> list[Any]:
         if s != "EXECUTING":
             states.append(s)
             continue
-        children = [{"name": k, "children": list(p)} if p else k for k, p in GOAL_STATES.items()]
+        children = [{"name": k, "children": list(p)} if p else k for k, p in goal_states().items()]
         states.append({"name": "EXECUTING", "children": children})
     return states
 
@@ -100,7 +92,7 @@ def robot_transitions() -> list[dict[str, Any]]:
         {"trigger": "enabled", "source": "ENABLING", "dest": "PREPARING"},
         {"trigger": "prepared", "source": "PREPARING", "dest": "IDLE"},
     ]
-    for kind, phases in GOAL_STATES.items():
+    for kind, phases in goal_states().items():
         # a goal starts from IDLE, or straight after the previous one (EXECUTING: any child)
         t.append({"trigger": begin_trigger(kind), "source": ["IDLE", "EXECUTING"], "dest": f"EXECUTING_{kind}"})
         for phase in phases:

@@ -14,6 +14,7 @@ where it is): it would silently replace the estimate with someone else's.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import queue
@@ -26,6 +27,7 @@ from plc_ctrl.control.recent import Recent
 
 JOURNAL_NAME = "journal.json"
 JOURNAL_ERRORS_KEPT = 100  # a disk that keeps failing is said by its newest errors and a count
+JOURNAL_WRITE_ATTEMPTS = 3  # the state directory removed or moved while a write was under way
 MAX_JOURNAL_BYTES = 1 << 20  # a 64-joint robot's journal is a few kB
 
 
@@ -52,8 +54,23 @@ def _fsync_dir(directory: Path) -> None:
 
 
 def write_journal_body(state_dir: Path, body: dict[str, Any]) -> None:
-    state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)  # (removed under a running plcd: made again)
+    """Atomically, durably; a directory removed under a running plcd is made again, and a write
+    that landed in a directory moved away meanwhile is written again (it would be lost with it)."""
     final = state_dir / JOURNAL_NAME
+    for attempt in range(JOURNAL_WRITE_ATTEMPTS):
+        try:
+            _write_once(state_dir, final, body)
+        except FileNotFoundError:
+            if attempt == JOURNAL_WRITE_ATTEMPTS - 1:
+                raise
+            continue
+        if final.exists():
+            return
+    raise FileNotFoundError(errno.ENOENT, f"{state_dir} keeps vanishing", str(final))
+
+
+def _write_once(state_dir: Path, final: Path, body: dict[str, Any]) -> None:
+    state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     tmp = state_dir / (JOURNAL_NAME + ".tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
     os.fchmod(fd, 0o600)  # where the robot stands is plcd's user's business only

@@ -61,17 +61,17 @@ def record_dir_problem(directory: Path) -> str | None:
 
 def _recordable_types() -> dict[str, type]:
     """The dataclasses a recorded input may hold: the goal kinds and what a dry run attached."""
-    from plc_ctrl.control.goals import kinds
+    from plc_ctrl.control.goals.common import DeclaredLoad, OnChains
+    from plc_ctrl.control.goals.registry import goal_types
     from plc_ctrl.control.reach import ReachPlan
     from plc_ctrl.model.locate import LocateResult
 
-    out = {name: obj for name, obj in vars(kinds).items() if dataclasses.is_dataclass(obj) and isinstance(obj, type)}
-    out.update(ReachPlan=ReachPlan, LocateResult=LocateResult)
-    return out
+    return {**goal_types(), "DeclaredLoad": DeclaredLoad, "OnChains": OnChains, "ReachPlan": ReachPlan,
+            "LocateResult": LocateResult}
 
 
 def encode_value(v: Any) -> Any:
-    from plc_ctrl.control.goals.kinds import KEEP_LOAD
+    from plc_ctrl.control.goals import KEEP_LOAD
 
     if v is KEEP_LOAD:
         return {"__keep_load__": True}
@@ -87,14 +87,14 @@ def encode_value(v: Any) -> Any:
 
 
 def decode_value(v: Any, types: dict[str, type] | None = None) -> Any:
-    from plc_ctrl.control.goals import kinds
+    from plc_ctrl.control.goals.common import KEEP_LOAD
 
     types = types if types is not None else _recordable_types()
     if isinstance(v, list):
         return tuple(decode_value(x, types) for x in v)
     if isinstance(v, dict):
         if v.get("__keep_load__"):
-            return kinds.KEEP_LOAD
+            return KEEP_LOAD
         if "__ndarray__" in v:
             return np.array(v["__ndarray__"], dtype=v["dtype"])
         cls = types[v["__type__"]]
@@ -218,7 +218,7 @@ def record_sample(session: Any, now_s: float) -> dict[str, Any]:
     return {"t": now_s, "state": c.state, "fault": c.fault_reason, "all_locked": c.all_locked(),
             "q_rad": {k: list(v) for k, v in c.estimate.q_rad.items()}, "uncertain": uncertain, "reasons": reasons,
             "tension_n": t["tension_n"], "tendon_mm": t["tendon_mm"],
-            "shaft_rad": {ch.name: round(c.shaft_angle(ch), 6) for ch in session.cfg.chains}}
+            "shaft_rad": {ch.name: round(c.robot.shaft_angle(ch), 6) for ch in session.cfg.chains}}
 
 
 def session_body(session: Any, wall0: float, config_text: str | None = None) -> dict[str, Any]:

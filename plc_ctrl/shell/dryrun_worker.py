@@ -138,7 +138,7 @@ def dry_run(cfg: Any, request: dict[str, Any]) -> dict[str, Any]:
     from plc_ctrl.config import ConfigError
     from plc_ctrl.io.record import decode_estimate
     from plc_ctrl.reader import parse_yaml_bytes, read_regular_file
-    from plc_ctrl.tasks import parse_task
+    from plc_ctrl.control.tasks import parse_task
 
     try:
         where = request["where"]
@@ -193,7 +193,11 @@ def _serve(stdin: Any, stdout: Any) -> int:
         return 0
     cfg = parse_config(parse_yaml(hello["config_text"], hello["config_path"]), hello["config_path"])
     import plc_ctrl.io.record  # noqa: F401  (what every dry run needs, loaded before the first is timed)
-    import plc_ctrl.tasks  # noqa: F401
+    import plc_ctrl.control.dryrun  # noqa: F401
+    import plc_ctrl.control.tasks  # noqa: F401
+    from plc_ctrl.control.goals.registry import kinds
+
+    kinds()  # every goal kind's module
 
     _write(stdout, {"ready": True})
     while True:

@@ -58,7 +58,7 @@ class InvariantChecker:
                 continue
             chain = shafts[m.node_id]
             self.shaft_moves += 1
-            if not free[chain.name] and c.locking.seating(chain.name):
+            if not free[chain.name] and c.robot.locking.seating(chain.name):
                 # a ring being seated drops into its gap between two status samples: the host stops
                 # the (slowed) shaft once it sees it, within the detection latency
                 latency_s = 2.0 / self.cfg.bus.status_rate_hz + 3.0 * self.cfg.period_s

@@ -1,18 +1,19 @@
-"""The executor protocol: one object runs one goal, as a child state of EXECUTING."""
+"""The executor protocol: one object runs one goal, as a child state of EXECUTING. It holds the
+robot's narrow handle (``control/robot.py``), never the controller."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
-    from ..controller import Controller
+    from ..robot import Robot
 
 
 class Executor:
     state: ClassVar[str]  # the child of EXECUTING that runs this goal, e.g. "RECONFIGURE"
 
-    def __init__(self, ctl: "Controller", goal: Any):
-        self.ctl = ctl
+    def __init__(self, robot: "Robot", goal: Any):
+        self.robot = robot
         self.goal = goal
         self.outcome: str | None = None  # None while it runs; then done / failed / refused / aborted
         self.error: str | None = None
@@ -38,6 +39,10 @@ class Executor:
     def fields(self) -> dict[str, Any]:
         """Kind-specific facts for the goal's record in the result (``goals``)."""
         return {}
+
+    def movers(self) -> list:
+        """The joint moves this goal has in progress (none, for a goal that moves no joint)."""
+        return []
 
     # -- endings ----------------------------------------------------------------------------
     def finish(self) -> None:

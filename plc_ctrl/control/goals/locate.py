@@ -1,22 +1,62 @@
-"""Recovery goals: make uncertain joints known again.
-
-- ``set_estimate: {chain, q_deg}`` (state ESTIMATE): someone looked; those joints are at those
-  angles (``null`` leaves a joint as it is). The joints must be locked: a slack joint would not
-  stay where it was seen.
-- ``locate: {chain, tip_mm, tolerance_mm}`` (state LOCATE): a measured tool tip. Every tooth
-  configuration whose tip is within the tolerance and which agrees with every known joint: one →
-  adopted, its joints known; several → listed in an event, the joints stay uncertain.
+"""``locate: {chain, tip_mm, tolerance_mm}`` (state LOCATE) — a measured tool tip. Every tooth
+configuration whose tip is within the tolerance and which agrees with every known joint: one →
+adopted, its joints known; several → listed in an event, the joints stay uncertain. The search
+(``model/locate.py``) is the dry run's, attached to the goal; in real time it is never run in a
+tick (``prepared_locate``).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ..dryrun import StepPlan
 from ..planner import PlanError
 from .base import Executor
-from .kinds import Locate, SetEstimate
+from .common import KEEP_LOAD, LoadChange
+from .reading import MAX_LENGTH_MM, read_chain, read_load
+from .registry import GoalKind, register
+
+NO_TOOTH = "a compliant joint is on no tooth to find"
+
+
+@dataclass(frozen=True)
+class Locate:
+    """A measured tool tip (base frame, mm): adopt the one tooth configuration that fits it and
+    every known joint, or list the candidates."""
+
+    KIND: ClassVar[str] = "locate"
+    chain: str
+    tip_mm: tuple[float, float, float]
+    tolerance_mm: float = 1.0
+    where: str = ""
+    load: LoadChange = KEEP_LOAD
+    # the dry run's search: (locate_key of the estimate it searched from, LocateResult)
+    located: Any = field(default=None, compare=False, repr=False)
+
+
+def read(s: Any, cfg: Any, where: str) -> Locate:
+    chain = read_chain(s, cfg)
+    tip = s.vec3("tip_mm", bound=MAX_LENGTH_MM)
+    tol = s.number("tolerance_mm", 1.0, lo=0, lo_open=True, hi=100)
+    return Locate(chain.name, tip, tol, where, read_load(s, cfg, chain))
+
+
+def dry_run(dry: Any, goal: Locate) -> StepPlan:
+    chain = dry.cfg.chain(goal.chain)
+    for j in sorted(dry.doubt[goal.chain]):
+        why = dry.not_locked_problem(chain, j, NO_TOOTH)
+        if why:
+            raise PlanError(why)
+    if goal.chain not in dry.located:  # (after a locate, what is known is known only at run time)
+        known = np.array([np.nan if j in dry.doubt[goal.chain] else q
+                          for j, q in enumerate(dry.q_rad(goal.chain), start=1)])
+        dry.computed(goal, located=(locate_key(chain, known), search_locate(chain, goal, known)))
+    dry.located.add(goal.chain)
+    return StepPlan(goal.where, Locate.KIND, goal.chain)
 
 
 def locate_key(chain, known_rad) -> tuple:
@@ -47,60 +87,33 @@ def prepared_locate(chain, goal: Locate, known_rad: np.ndarray, plan_in_tick: bo
     return search_locate(chain, goal, known_rad)
 
 
-class SetEstimateExecutor(Executor):
-    state = "ESTIMATE"
-
-    def start(self, now_s: float) -> None:
-        ctl, g = self.ctl, self.goal
-        assert isinstance(g, SetEstimate)
-        chain = ctl.cfg.chain(g.chain)
-        joints = [j for j, q in enumerate(g.q_rad, start=1) if q is not None]
-        for j in joints:
-            drv = ctl.tendons[chain.group_of_joint(j).name]
-            if drv.slack or ctl.joints[(chain.name, j)].state != "LOCKED":  # type: ignore[attr-defined]
-                self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
-                            f"{'is slack' if drv.slack else 'is moving'}): lock it before saying where it is")
-                return
-        ctl.event("goal_started", where=g.where, kind="set_estimate", chain=chain.name, joints=joints)
-        ctl.adopt(chain.name, {j: g.q_rad[j - 1] for j in joints}, "set_estimate", now_s)
-        self.needed = {chain.name: set(joints)}
-        self.joints = joints
-        self.finish()
-
-    def fields(self) -> dict:
-        return {"chain": self.goal.chain, "joints_known": list(getattr(self, "joints", []))}
-
-
 class LocateExecutor(Executor):
     state = "LOCATE"
 
     def start(self, now_s: float) -> None:
-        ctl, g = self.ctl, self.goal
-        assert isinstance(g, Locate)
-        chain = ctl.cfg.chain(g.chain)
-        est = ctl.estimate
+        robot, g = self.robot, self.goal
+        chain = robot.cfg.chain(g.chain)
+        est = robot.estimate
         known = np.array([q if est.known(chain.name, j) else np.nan
                           for j, q in enumerate(est.q_rad[chain.name], start=1)], float)
         self.unknown = [j for j in range(1, chain.n_joints + 1) if not est.known(chain.name, j)]
-        for j in self.unknown:
-            drv = ctl.tendons[chain.group_of_joint(j).name]
-            if drv.slack or ctl.joints[(chain.name, j)].state != "LOCKED":  # type: ignore[attr-defined]
-                self.refuse(f"chain {chain.name!r} joint {j} is not locked (group {drv.name!r} "
-                            f"{'is slack' if drv.slack else 'is moving'}): a compliant joint is on no tooth to find")
-                return
+        why = robot.why_not_locked(chain, self.unknown, NO_TOOTH)
+        if why:
+            self.refuse(why)
+            return
         try:
-            res = prepared_locate(chain, g, known, ctl.plan_in_tick)
+            res = prepared_locate(chain, g, known, robot.plan_in_tick)
         except PlanError as e:
             self.refuse(str(e))
             return
         self.matches = int(res.count)
         listed = [[round(math.degrees(x) % 360.0, 6) for x in q] for q in res.q_rad]
-        ctl.event("locate", where=g.where, chain=chain.name, tip_mm=list(g.tip_mm), tolerance_mm=g.tolerance_mm,
+        robot.event("locate", where=g.where, chain=chain.name, tip_mm=list(g.tip_mm), tolerance_mm=g.tolerance_mm,
                   unknown=self.unknown, matches=self.matches, exact_count=bool(res.exact_count),
                   configurations=listed, best_error_mm=round(float(res.best_error_mm), 4))
         if self.matches == 1 and res.exact_count:
             q = res.q_rad[0]
-            ctl.adopt(chain.name, {j: float(q[j - 1]) for j in self.unknown}, "locate", now_s)
+            robot.adopt(chain.name, {j: float(q[j - 1]) for j in self.unknown}, "locate", now_s)
             self.needed = {chain.name: set(self.unknown)}
             self.finish()
         elif self.matches == 0:
@@ -115,3 +128,10 @@ class LocateExecutor(Executor):
     def fields(self) -> dict:
         return {"chain": self.goal.chain, "matches": getattr(self, "matches", None),
                 "unknown": list(getattr(self, "unknown", []))}
+
+
+register(GoalKind(
+    name=Locate.KIND, goal=Locate, read=read, dry_run=dry_run, executor=LocateExecutor, phases=(),
+    plan_time_s=lambda goal, plan, move_times: None,  # (what it finds is known only at run time)
+    example=lambda cfg, chain: {"chain": chain.name, "tip_mm": [0.0, 0.0, 0.0], "tolerance_mm": 1.0},
+    rank=90, doc="a measured tool tip: the one tooth configuration that fits it becomes known"))

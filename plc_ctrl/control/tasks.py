@@ -1,4 +1,5 @@
-"""Task files: schema, strict parsing, and a dry run against the robot config.
+"""Task files: the step kinds of the goal registry, strictly read, and a dry run against the
+robot config.
 
 ```yaml
 name: arm_soft_then_firm
@@ -11,10 +12,13 @@ steps:
   - set_estimate: {chain: arm, q_deg: [36, 72, 36, null, 144]} # someone looked (null: as it is)
   - locate: {chain: arm, tip_mm: [18.4, 104.7, 69.5], tolerance_mm: 1}
 ```
-``chain`` may be left out when the robot has one chain. The whole file is checked before
-anything moves (``plcd`` refuses a task that fails, exit 2): every step is walked through
-``plc_ctrl.tasks.dryrun``. Every error names the file and the step:
-``config/tasks/x.yaml: steps[1].reconfigure.q_deg[2]: must be a multiple of 36°, got 40``.
+Each step is a mapping with one key, the kind (``goals/registry.py``); its body names the chain
+(optional when the robot has one) and the kind's fields, and may declare the load expected while
+it runs and after it (``load: {force_n: [fx, fy, fz], unit: K, offset_mm: [x, y, z]}``, or
+``load: none``). The whole file is checked before anything moves (``plcd`` refuses a task that
+fails, exit 2): every step is walked through the dry run (``dryrun.py``). Every error names the
+file and the step: ``config/tasks/x.yaml: steps[1].reconfigure.q_deg[2]: must be a multiple of
+36°, got 40``.
 """
 
 from __future__ import annotations
@@ -24,16 +28,14 @@ from pathlib import Path
 from typing import Any
 
 from plc_ctrl.config import ConfigError, RobotConfig
-from plc_ctrl.reader import Reader as _Reader, load_yaml
-from plc_ctrl.control.estimate import Estimate
-from plc_ctrl.control.goals.kinds import Goal
-from plc_ctrl.control.planner import PlanError
+from plc_ctrl.reader import Reader, load_yaml
 
 from .dryrun import DryRun, StepPlan
-from .steps import STEP_KINDS, read_step
+from .estimate import Estimate
+from .goals.registry import GoalKind, kinds
+from .planner import PlanError
 
-__all__ = ["Task", "TaskError", "StepPlan", "STEP_KINDS", "parse_task", "load_task"]
-
+__all__ = ["Task", "TaskError", "StepPlan", "MAX_STEPS", "parse_task", "load_task", "read_step", "step_kinds"]
 
 # A task is a plan an operator reads (the shipped ones have at most 11 steps); a longer list is
 # a mistake or an attack: its goals would cross to the control process in one piece.
@@ -48,9 +50,29 @@ class TaskError(ConfigError):
 class Task:
     path: str
     name: str
-    goals: tuple[Goal, ...]
+    goals: tuple[Any, ...]
     joint_moves: int  # from the dry run: release/rotate/relock cycles the task will take
     plan: tuple[StepPlan, ...] = ()
+
+
+def step_kinds() -> list[str]:
+    """The task format's step kinds, by name, in its order."""
+    return list(kinds())
+
+
+def read_step(r: Reader, i: int, raw: Any, cfg: RobotConfig) -> tuple[GoalKind, Any]:
+    known = kinds()
+    where = f"steps[{i}]"
+    if not isinstance(raw, dict) or len(raw) != 1:
+        r.fail(f"must be a mapping with one key of {', '.join(step_kinds())}", where)
+    (name, body), = raw.items()
+    if name not in known:
+        r.fail(f"unknown step {name!r} (known: {', '.join(step_kinds())})", where)
+    s = r.item("steps", i, body if body is not None else {})
+    s.path = f"{where}.{name}"
+    goal = known[name].read(s, cfg, where)
+    s.finish()
+    return known[name], goal
 
 
 def parse_task(data: Any, cfg: RobotConfig, path: str = "<task>", start: Estimate | None = None) -> Task:
@@ -64,7 +86,7 @@ def parse_task(data: Any, cfg: RobotConfig, path: str = "<task>", start: Estimat
 
 
 def _parse_task(data: Any, cfg: RobotConfig, path: str, start: Estimate | None) -> Task:
-    r = _Reader(path, "", data)
+    r = Reader(path, "", data)
     name = r.string("name")
     r.raw("description", "")
     steps = r.sequence("steps")
@@ -73,14 +95,14 @@ def _parse_task(data: Any, cfg: RobotConfig, path: str, start: Estimate | None) 
     if len(steps) > MAX_STEPS:
         r.fail(f"at most {MAX_STEPS} steps in a task, got {len(steps)}: split it into several", "steps")
     dry = DryRun(cfg, start)
-    goals: list[Goal] = []
+    goals: list[Any] = []
     plan: list[StepPlan] = []
     for i, raw in enumerate(steps):
         kind, goal = read_step(r, i, raw, cfg)
         try:
-            plan.append(dry.step(kind, goal))
+            plan.append(dry.step(goal))
         except PlanError as e:
-            raise TaskError(f"{path}: steps[{i}].{kind}: {e}") from None
+            raise TaskError(f"{path}: steps[{i}].{kind.name}: {e}") from None
         goals.append(dry.prepared(goal))
     r.finish()
     return Task(path, name, tuple(goals), sum(len(p.moves) for p in plan), tuple(plan))
