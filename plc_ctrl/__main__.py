@@ -1,7 +1,7 @@
-"""``python -m plc_ctrl``: plcd (see plc_ctrl/plcd.py)."""
+"""``python -m plc_ctrl``: plcd (see plc_ctrl/shell/plcd.py)."""
 
 import sys
 
-from plc_ctrl.plcd import main
+from plc_ctrl.shell.plcd import main
 
 sys.exit(main())

@@ -1,6 +1,6 @@
 """CAN bus budget: worst-case bus load of a robot config, from the DBC's frame sizes.
 
-Pure functions over a ``RobotConfig`` (no I/O), plus the ``plc busload`` subcommand.
+Pure functions over a ``RobotConfig`` (no I/O); ``plc busload`` is plc_ctrl/commands/busload.py.
 
 Periodic traffic per node, as the controller and the nodes send it:
 
@@ -24,16 +24,10 @@ The config loader refuses a config over ``BUDGET_LIMIT`` (50 %) of the bitrate: 
 
 from __future__ import annotations
 
-import argparse
-import sys
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import firmware_protocol as fp
-from plc_ctrl.jsonout import dumps
 from plc_ctrl.reader import ConfigError
-
-if TYPE_CHECKING:
-    from plc_ctrl.config import RobotConfig
 
 BUDGET_LIMIT = 0.5  # fraction of the bitrate
 
@@ -65,7 +59,7 @@ def worst_case_bits(dlc: int) -> int:
     return 47 + 8 * dlc + (stuffed - 1) // 4
 
 
-def bus_load(cfg: "RobotConfig") -> dict[str, Any]:
+def bus_load(cfg: Any) -> dict[str, Any]:
     """Frames and worst-case bits per second of ``cfg``'s periodic traffic.
 
     Returns ``{"config", "bitrate", "frames_per_s", "bits_per_s", "utilization", "limit", "ok",
@@ -118,18 +112,18 @@ def bus_load(cfg: "RobotConfig") -> dict[str, Any]:
     }
 
 
-def _pct(x: float) -> str:
+def percent(x: float) -> str:
     return f"{100.0 * x:.1f} %"
 
 
-def check_bus_budget(cfg: "RobotConfig", limit: float = BUDGET_LIMIT) -> None:
+def check_bus_budget(cfg: Any, limit: float = BUDGET_LIMIT) -> None:
     """Raise ConfigError if ``cfg``'s worst-case periodic traffic exceeds ``limit`` of the bitrate."""
     load = bus_load(cfg)
     if load["utilization"] > limit:
         top = sorted((r for r in load["messages"] if r["frames_per_s"]), key=lambda r: -r["bits_per_s"])[:3]
-        parts = ", ".join(f"{r['name']} {r['nodes']}×{r['rate_hz']:g} Hz = {_pct(r['utilization'])}" for r in top)
+        parts = ", ".join(f"{r['name']} {r['nodes']}×{r['rate_hz']:g} Hz = {percent(r['utilization'])}" for r in top)
         raise ConfigError(
-            f"{cfg.path}: bus: over budget: {_pct(load['utilization'])} of {load['bitrate']} bit/s "
+            f"{cfg.path}: bus: over budget: {percent(load['utilization'])} of {load['bitrate']} bit/s "
             f"(limit {100 * limit:g} %); largest: {parts}"
         )
 
@@ -140,15 +134,15 @@ def format_table(load: dict[str, Any]) -> str:
     for r in load["messages"]:
         rate = "event" if r["rate_hz"] is None else f"{r['rate_hz']:g}"
         lines.append(f"{r['name']:<15} {r['dlc']:>3} {r['bits_per_frame']:>4} {r['nodes']:>5} {rate:>8} "
-                     f"{r['frames_per_s']:>9g} {r['bits_per_s']:>9g} {_pct(r['utilization']):>7}")
+                     f"{r['frames_per_s']:>9g} {r['bits_per_s']:>9g} {percent(r['utilization']):>7}")
     verdict = "ok" if load["ok"] else "OVER BUDGET"
     lines.append(f"{'total':<15} {'':>3} {'':>4} {'':>5} {'':>8} {load['frames_per_s']:>9g} "
-                 f"{load['bits_per_s']:>9g} {_pct(load['utilization']):>7}  "
+                 f"{load['bits_per_s']:>9g} {percent(load['utilization']):>7}  "
                  f"(limit {100 * load['limit']:g} %: {verdict})")
     return "\n".join(lines)
 
 
-def budget_markdown(configs: "list[RobotConfig]") -> str:
+def budget_markdown(configs: list[Any]) -> str:
     """One Markdown table row per config (docs/protocol.md's budget table; tools/gen_docs.py)."""
     lines = [
         "| config | tendon + shaft nodes | control Hz | status Hz | heartbeat Hz | bit/s | frames/s | worst-case bit/s | load |",
@@ -160,58 +154,6 @@ def budget_markdown(configs: "list[RobotConfig]") -> str:
         lines.append(
             f"| `{cfg.path}` | {n_tendon} + {len(cfg.chains)} | {cfg.control_rate_hz:g} | {cfg.bus.status_rate_hz:g} "
             f"| {cfg.bus.heartbeat_rate_hz:g} | {cfg.bus.bitrate} | {load['frames_per_s']:g} "
-            f"| {load['bits_per_s']:g} | {_pct(load['utilization'])} |"
+            f"| {load['bits_per_s']:g} | {percent(load['utilization'])} |"
         )
     return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------------------------------
-# CLI
-
-
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, metavar="FILE", help="robot config (YAML)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-
-
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``busload --config C [--json]``; the parser's ``func`` default is ``run``."""
-    p = subparsers.add_parser(
-        "busload",
-        help="worst-case CAN bus load of a config",
-        description="Worst-case CAN bus load of a config (stuffed frame sizes from the DBC, rates from the "
-                    f"config); exit 1 if over {100 * BUDGET_LIMIT:g} %% of the bitrate, 2 if the config is bad.",
-    )
-    _add_arguments(p)
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args: argparse.Namespace) -> int:
-    from plc_ctrl.config import load_config
-
-    try:
-        cfg = load_config(args.config, check_budget=False)  # show the breakdown even when over
-        load = bus_load(cfg)
-    except ConfigError as e:
-        print(f"plc busload: {e}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(dumps(load, indent=2))
-    else:
-        print(format_table(load))
-    if not load["ok"]:
-        print(f"plc busload: {cfg.path}: bus: over budget: {_pct(load['utilization'])} of "
-              f"{load['bitrate']} bit/s (limit {100 * load['limit']:g} %)", file=sys.stderr)
-        return 1
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="plc busload", description="Worst-case CAN bus load of a config.")
-    _add_arguments(p)
-    return run(p.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from plc_ctrl.config import RobotConfig, load_config
-from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.shell.session import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim.invariants import InvariantChecker  # noqa: F401  (the tests take it from here)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,7 +82,7 @@ class RealtimeDaemon:
 
         self.log = state_dir / "events.jsonl"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "plc_ctrl.daemon", "--sim", "--json", "--state-dir", str(state_dir), *args],
+            [sys.executable, "-m", "plc_ctrl.shell.daemon", "--sim", "--json", "--state-dir", str(state_dir), *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
             env=dict(os.environ, PYTHONUNBUFFERED="1"))
 

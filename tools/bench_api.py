@@ -69,7 +69,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         state = Path(tmp) / "state"
         sock = state / "plcd.sock"
-        p = subprocess.Popen([sys.executable, "-m", "plc_ctrl.daemon", "--config", str(ROOT / "config/five_unit_arm.yaml"),
+        p = subprocess.Popen([sys.executable, "-m", "plc_ctrl.shell.daemon", "--config", str(ROOT / "config/five_unit_arm.yaml"),
                               "--sim", "--json", "--state-dir", str(state)],
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=ROOT, text=True)
         try:

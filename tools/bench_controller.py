@@ -26,7 +26,7 @@ import numpy as np
 
 from plc_ctrl.config import RobotConfig, load_config
 from plc_ctrl.control.goals import MoveJoint
-from plc_ctrl.runtime import Session, SessionOptions, run_lockstep, starting_estimate
+from plc_ctrl.shell.session import Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.control.tasks import load_task
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -109,7 +109,7 @@ def plcd_run(cfg_path: Path, ticks: int, loaded: bool, rt: bool, sim_process: bo
     with tempfile.TemporaryDirectory() as tmp:
         state = Path(tmp) / "state"
         sock = state / "plcd.sock"
-        argv = [sys.executable, "-m", "plc_ctrl.daemon", "--config", str(cfg_path), "--sim", "--json",
+        argv = [sys.executable, "-m", "plc_ctrl.shell.daemon", "--config", str(cfg_path), "--sim", "--json",
                 "--state-dir", str(state), "--duration-s", str(ticks * cfg.period_s + 60.0)]
         if sim_process:
             argv.append("--sim-process")

@@ -1,6 +1,6 @@
 """Property-based fuzzing of every input the tools take (hypothesis). Prints JSON.
 
-Targets — the same strategies and properties tests/test_fuzz_inputs.py runs briefly in the suite:
+Targets — the same strategies and properties tests/commands/test_fuzz_inputs.py runs briefly in the suite:
 
 - ``yaml``:     the shipped files' bytes, mutated (bytes replaced, inserted, cut, lines repeated),
                 through the loader and the config / task / scenario parser of their kind.
@@ -56,7 +56,7 @@ from plc_ctrl.control.controller import Controller
 from plc_ctrl.control.goals import MoveJoint
 from plc_ctrl.model.kinematics import chain_fk
 from plc_ctrl.reader import MAX_MESSAGE, parse_yaml, parse_yaml_bytes
-from plc_ctrl.runtime import Session, SessionOptions, run_lockstep
+from plc_ctrl.shell.session import Session, SessionOptions, run_lockstep
 from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.scenario import apply_to_sim, check_scenario, parse_scenario

@@ -6,8 +6,8 @@ docs/protocol.md, and the state-machine diagrams in docs/state_machine.md.
     python tools/gen_docs.py --check   # exit 1 if anything is out of date
 
 The table sits between ``<!-- busload:begin -->`` and ``<!-- busload:end -->``; the numbers come
-from ``plc_ctrl.busload`` (tests/test_busload.py fails when they are stale). The diagrams come
-from ``plc_ctrl.diagram`` (tests/test_state_machine.py fails when they are stale).
+from ``plc_ctrl.busload`` (tests/config/test_busload.py fails when they are stale). The diagrams come
+from ``plc_ctrl.commands.diagram`` (tests/control/test_state_machine.py fails when they are stale).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ if str(ROOT) not in sys.path:
 
 from plc_ctrl.busload import budget_markdown  # noqa: E402
 from plc_ctrl.config import load_config  # noqa: E402
-from plc_ctrl.diagram import render_doc  # noqa: E402
+from plc_ctrl.commands.diagram import render_doc  # noqa: E402
 
 DOC = ROOT / "docs" / "protocol.md"
 STATE_DOC = ROOT / "docs" / "state_machine.md"

@@ -18,9 +18,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from plc_ctrl import pictures  # noqa: E402
+from plc_ctrl.commands import pictures  # noqa: E402
 from plc_ctrl.config import load_config  # noqa: E402
-from plc_ctrl.plans import build_plan  # noqa: E402
+from plc_ctrl.commands.plans import build_plan  # noqa: E402
 from plc_ctrl.control.tasks import load_task  # noqa: E402
 
 # a task file's name starts with the robot it is written for

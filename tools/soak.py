@@ -15,7 +15,7 @@ group free, no tension beyond the maximum, locked estimates on a tooth). Meanwhi
   from the moment it is done (``LoadMirror``).
 - **an operator who looked**: joints that became uncertain get a ``set_estimate`` from the
   simulator's truth now and then, so absolute moves keep running.
-- **bus fault episodes** (``plc_ctrl.io.faultbus``): drops, delays, duplicates and reorders — on
+- **bus fault episodes** (``plc_ctrl.sim.faultbus``): drops, delays, duplicates and reorders — on
   every frame at a low rate, on one node's frames, on one message — from a few ticks to most of a
   second. The first episode is an outage of one node, so even a short soak faults once.
 - **after a fault**, once the episode is over, a clear (``Controller.request_clear_faults``), and on.
@@ -67,8 +67,8 @@ from plc_ctrl.control.goals import (
 )
 from plc_ctrl.control.planner import PlanError
 from plc_ctrl.control.recent import Recent
-from plc_ctrl.io.faultbus import Delay, Drop, Duplicate, Fault, FaultBus, Reorder, by_message, by_node
-from plc_ctrl.runtime import Session, SessionOptions
+from plc_ctrl.sim.faultbus import Delay, Drop, Duplicate, Fault, FaultBus, Reorder, by_message, by_node
+from plc_ctrl.shell.session import Session, SessionOptions
 from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.loads import ExternalLoad

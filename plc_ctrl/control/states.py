@@ -161,7 +161,7 @@ def make_robot_machine(robot: RobotModel, machine_class: type = HierarchicalMach
 # transitions resolves every trigger anew (a HierarchicalMachine walks the state's ancestry): ~100 µs
 # for the robot, ~8 µs a joint. These machines have no conditions and one callback (record_state
 # after every change), so a trigger is a function of (state, trigger): the table below, which
-# tests/test_state_machine.py holds to the machine on every pair. A pair not in it goes to the
+# tests/control/test_state_machine.py holds to the machine on every pair. A pair not in it goes to the
 # machine, which raises its MachineError.
 
 

@@ -24,8 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from firmware_protocol import Mode
 from plc_ctrl.config import ChainConfig, TendonGroupConfig
 from plc_ctrl.model.stiffness import loosening_rotational_stiffness_nmm_per_rad, ring_lift_mm

@@ -14,6 +14,8 @@ import can
 
 from firmware_protocol import Frame
 
+from .ports import PortCounters
+
 _virtual_ids = itertools.count()
 
 
@@ -41,18 +43,9 @@ def from_message(m: can.Message) -> Frame | None:
     return Frame(int(m.arbitration_id) | (1 << 29 if m.is_extended_id else 0), bytes(m.data))
 
 
-class PortCounters:
-    """What a port counts, the session's summary reads (``BusPort``, ``exchange.ExchangePort``)."""
-
-    def __init__(self) -> None:
-        self.tx_frames = 0
-        self.tx_failures = 0
-        self.tx_dropped = 0
-        self.rx_frames = 0
-        self.rx_ignored = 0
-
-
 class BusPort(PortCounters):
+    """A ``ports.Port`` over any python-can bus."""
+
     def __init__(self, bus: can.BusABC):
         super().__init__()
         self.bus = bus

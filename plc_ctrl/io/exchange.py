@@ -18,7 +18,8 @@ import can
 
 from firmware_protocol import Frame
 
-from .bus import PortCounters, from_message, to_message
+from .bus import from_message, to_message
+from .ports import PortCounters
 
 
 class ExchangePort(PortCounters):

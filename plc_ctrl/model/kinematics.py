@@ -95,7 +95,7 @@ def rot_y(b_rad):
     )
 
 
-def _arc_coefficients(length_mm, beta_rad):
+def arc_coefficients(length_mm, beta_rad):
     """(L/beta)(1-cos beta) and (L/beta) sin beta, exact at beta = 0.
 
     (1 - cos b)/b = sin(b/2) * sinc(b/2)   and   sin(b)/b = sinc(b), with
@@ -110,7 +110,7 @@ def _arc_coefficients(length_mm, beta_rad):
 
 def unit_exit_offset_mm(length_mm, beta_rad) -> np.ndarray:
     """Exit point of a unit at q = 0 in its base frame: (radial, 0, axial)."""
-    r, a = _arc_coefficients(length_mm, beta_rad)
+    r, a = arc_coefficients(length_mm, beta_rad)
     r, a = np.broadcast_arrays(r, a)
     return np.stack([r, np.zeros_like(r), a], -1)
 
@@ -123,7 +123,7 @@ def unit_transform(q_rad, length_mm, beta_rad):
     """
     q = np.asarray(q_rad, dtype=float)
     q, L, b = np.broadcast_arrays(q, np.asarray(length_mm, float), np.asarray(beta_rad, float))
-    radial, axial = _arc_coefficients(L, b)
+    radial, axial = arc_coefficients(L, b)
     cq, sq = np.cos(q), np.sin(q)
     cb, sb = np.cos(b), np.sin(b)
     z = np.zeros_like(q)

@@ -68,7 +68,7 @@ import math
 
 import numpy as np
 
-from .kinematics import ChainGeometry, _arc_coefficients, chain_frames, rot_z
+from .kinematics import ChainGeometry, arc_coefficients, chain_frames, rot_z
 
 __all__ = [
     "firmed_compliance",
@@ -136,7 +136,7 @@ def beam_chain_compliance(geometry: ChainGeometry, q_rad, *, tool: bool = True):
         s = 0.5 * L * (_GAUSS_X + 1.0)  # (G,)
         w = 0.5 * L * _GAUSS_W
         bs = b * s / L
-        radial, axial = _arc_coefficients(s, bs)
+        radial, axial = arc_coefficients(s, bs)
         c_loc = np.stack([radial, np.zeros_like(s), axial], -1)  # (G,3)
         t_loc = np.stack([np.sin(bs), np.zeros_like(s), np.cos(bs)], -1)
         Rb = Rf[:, i] @ rot_z(q2[:, i])  # (M,3,3)

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .grid import CellIndex
-from .kinematics import ChainGeometry, _arc_coefficients, tooth_angles_rad, unit_transform
+from .kinematics import ChainGeometry, arc_coefficients, tooth_angles_rad, unit_transform
 
 __all__ = [
     "enumerate_tips",
@@ -80,7 +80,7 @@ def enumerate_tips(length_mm, beta_rad, angle_sets, tool_mm=None) -> np.ndarray:
         Rk, pk = unit_transform(a, L[k], b[k])  # (a,3,3), (a,3)
         pts = (np.matmul(pts[None, :, :], np.swapaxes(Rk, 1, 2)) + pk[:, None, :]).reshape(-1, 3)
     # base joint: tip = RotZ(q1) (p1(0) + RotY(beta1) pts)
-    radial, axial = _arc_coefficients(L[0], b[0])
+    radial, axial = arc_coefficients(L[0], b[0])
     cb, sb = np.cos(b[0]), np.sin(b[0])
     wx = cb * pts[:, 0] + sb * pts[:, 2] + radial
     wy = pts[:, 1]

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from plc_ctrl.io import sdnotify
-from plc_ctrl.realtime import RealtimeGrant, RealtimeRequest, apply_realtime
-from plc_ctrl.signals import Signals
+from plc_ctrl.shell.realtime import RealtimeGrant, RealtimeRequest, apply_realtime
+from plc_ctrl.shell.signals import Signals
 
 from .channel import REOPEN_MARK
 from .controlsock import ControlSocket
@@ -74,7 +74,7 @@ class ControlLoop:
 
     # -- start and end ---------------------------------------------------------------------------
     def _log(self, event: dict[str, Any]) -> None:
-        self.session._log({"t": round(self.session.now_s, 6), **event})
+        self.session.log_event({"t": round(self.session.now_s, 6), **event})
 
     def _start(self) -> RealtimeGrant:
         if self.session.log is not None:
@@ -240,7 +240,7 @@ class ControlLoop:
             self._seen = (stops, clears, seen_hups)  # taken up in a second
 
     def _say_still_stopping(self) -> None:
-        from plc_ctrl.live import waiting_for
+        from plc_ctrl.shell.live import waiting_for
 
         what = waiting_for(self.c)
         _say(f"plcd: stopping: waiting for {what}")

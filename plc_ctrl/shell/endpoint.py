@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from plc_ctrl.io.record import RecordTap, encode_estimate
-from plc_ctrl.live import node_health, telemetry
+from plc_ctrl.io.record import encode_estimate
+from plc_ctrl.shell.recording import RecordTap
+from plc_ctrl.shell.live import node_health, telemetry
 
 from .replies import ApiError, refusal
 from .submissions import GoalBook
@@ -101,7 +102,7 @@ class ControlEndpoint:
         except ApiError as e:
             return refusal(e)
         except Exception as e:  # a bug here must not take the control process down
-            self.session._log({"t": round(self.session.now_s, 6), "event": "control_internal_error", "level": "error",
+            self.session.log_event({"t": round(self.session.now_s, 6), "event": "control_internal_error", "level": "error",
                                "op": op, "error": f"{type(e).__name__}: {e}"})
             return {"ok": False, "code": "internal", "error": f"internal error: {type(e).__name__}: {e}"}
         self._snapshot_now = True  # what a client reads next follows what it did
@@ -111,7 +112,7 @@ class ControlEndpoint:
         self._replies.append((rid, reply))
 
     def _log_request(self, op: str, level: str = "info", **fields: Any) -> None:
-        self.session._log({"t": round(self.session.now_s, 6), "event": "api_request", "level": level, "op": op, **fields})
+        self.session.log_event({"t": round(self.session.now_s, 6), "event": "api_request", "level": level, "op": op, **fields})
 
     def _op_stop(self, via: str = "api") -> dict[str, Any]:
         self.session.request_stop()
@@ -151,7 +152,7 @@ class ControlEndpoint:
             raise ApiError("the estimate changed while the task was checked: submit again", "state")
         n, named = self.book.add(goals)
         self.session.submit(named)
-        self.session._log({"t": round(self.session.now_s, 6), "event": "api_submit", "level": "info",
+        self.session.log_event({"t": round(self.session.now_s, 6), "event": "api_submit", "level": "info",
                            "submission": n, "task": task, "goals": [g.where for g in named]})
         return {"submission": n, "goals": [g.where for g in named]}
 

@@ -1,7 +1,7 @@
 """The service process: everything of plcd that is not the tick.
 
 Started by the control process (``service_link.py``) with one end of the channel. It serves the
-API (``plc_ctrl/api.py``), runs dry runs in a worker process with a time limit
+API (``plc_ctrl/shell/api.py``), runs dry runs in a worker process with a time limit
 (``dryrun_worker.py``), writes the event log (``io/eventlog.py``) and the recording
 (``io/record.py``'s writer), and fans out events and telemetry to subscribers — all from what the
 control process sends it: per tick at most one packet of events, replies, ended submissions, a
@@ -59,7 +59,7 @@ class Service:
         future = asyncio.get_running_loop().create_future()
         self._replies[rid] = future
         self._send({"commands": [(rid, op, args)]})
-        from plc_ctrl.api import COMMAND_TIMEOUT_S
+        from plc_ctrl.shell.api import COMMAND_TIMEOUT_S
 
         try:
             return await asyncio.wait_for(future, COMMAND_TIMEOUT_S)
@@ -199,7 +199,7 @@ class Service:
 
         h = self.hello
         if h.get("socket"):
-            from plc_ctrl.api import ApiServer
+            from plc_ctrl.shell.api import ApiServer
 
             self.api = ApiServer(self, Path(h["socket"]), allowed_uid=h.get("uid"), **h.get("api", {}))
             await self.api.start()
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-    from plc_ctrl.signals import unblock_in_child
+    from plc_ctrl.shell.signals import unblock_in_child
 
     unblock_in_child()  # (plcd's loop defers them: this process acts on its own)
     _die_with_parent()

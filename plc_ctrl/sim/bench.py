@@ -120,21 +120,3 @@ def simulate_bench_push(geometry: ChainGeometry, tension_n: float, *, height_mm:
 
 def _slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(x, y, 1)[0])
-
-
-def plot_bench_push(runs: list[BenchPush], path: str) -> None:
-    from plc_ctrl.plots import _plt, _save
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    for run in runs:
-        line, = ax.plot(run.deflection_mm[run.outbound], run.force_n[run.outbound], lw=1.6,
-                        label=f"T = {run.tension_n:g} N (sep. {run.separation_force_n:.1f} N)")
-        ax.plot(run.deflection_mm[~run.outbound], run.force_n[~run.outbound], lw=1.0, ls="--", color=line.get_color())
-    ax.set_xlabel("deformation (mm)")
-    ax.set_ylabel("force (N)")
-    ax.set_title("single unit push, 0 → 8 mm and back (dashed): simulated")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)

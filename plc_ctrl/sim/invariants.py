@@ -1,6 +1,7 @@
 """The safety invariants of docs/architecture.md, asserted on every tick of a lockstep run.
 
-``InvariantChecker(cfg)`` is a ``Session`` tick hook (``session.hooks.append(checker)``): it reads
+``InvariantChecker(cfg)`` is a tick hook of the shell's lockstep ``Session`` (``session.hooks.append(checker)``;
+it reads only ``session.cfg``, ``.controller`` and ``.sim``, so it needs no import of the shell): it reads
 what the host commanded this tick, the controller's estimate and the simulator's plant, and
 raises ``AssertionError`` naming the time and the joint or group when an invariant breaks. The
 integration tests run it on every tick; ``tools/soak.py`` runs it for a million.
@@ -9,13 +10,10 @@ integration tests run it on every tick; ``tools/soak.py`` runs it for a million.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Any
 
 from firmware_protocol import Mode, ProtocolError, decode
 from plc_ctrl.config import RobotConfig
-
-if TYPE_CHECKING:
-    from plc_ctrl.runtime import Session
 
 
 class InvariantChecker:
@@ -32,7 +30,7 @@ class InvariantChecker:
         self._last_shaft: dict[int, float] = {}
         self._last_free_s: dict[str, float] = {}
 
-    def __call__(self, session: "Session", now_s: float, frames_out) -> None:
+    def __call__(self, session: Any, now_s: float, frames_out) -> None:
         self.ticks += 1
         sim = session.sim
         # 1. a chain's shaft turns only while exactly one of its joints is free: checked on what the

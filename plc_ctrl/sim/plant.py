@@ -28,7 +28,7 @@ from plc_ctrl.config import ChainConfig
 from plc_ctrl.model.kinematics import joint_axes
 from plc_ctrl.model.teeth import screw_reaction_nmm, unit_hold_per_tension_mm, unit_slide_per_tension_mm
 
-from .loads import SLIP_RATE_RAD_S, ExternalLoad, LoadState, Screw, joint_loads
+from .loads import SLIP_RATE_RAD_S, LoadState, Screw, joint_loads
 from .nodes import ShaftNode, TendonNode
 from .pipe import FLANK_RATE_RAD_S, Pipe, WallPush, conform_step_rad, wall_push
 

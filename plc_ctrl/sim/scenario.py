@@ -4,7 +4,7 @@
 description: a 2 kg bottle in the right finger, and the rear tendon node drops out
 seed: 7
 duration_s: 4.0   # with --run: keep the robot up at least this long (default: until the task ends)
-bus:      # faults on the host's bus (plc_ctrl/io/faultbus.py): drop, delay, duplicate,
+bus:      # faults on the host's bus (plc_ctrl/sim/faultbus.py): drop, delay, duplicate,
           # reorder, corrupt, silence, bus_off. A delay is in seconds (of the sim clock) or in
           # steps: frames through the host's bus, not ticks
   - {kind: silence, node: 1, start_s: 1.0, end_s: 1.2}
@@ -40,8 +40,8 @@ from typing import TYPE_CHECKING, Any
 import firmware_protocol as fp
 from firmware_protocol import ProtocolError
 from plc_ctrl.config import RobotConfig
-from plc_ctrl.io.faultbus import Fault as BusFault
-from plc_ctrl.io.faultbus import parse_fault
+from plc_ctrl.sim.faultbus import Fault as BusFault
+from plc_ctrl.sim.faultbus import parse_fault
 from plc_ctrl.reader import ConfigError, Reader, describe, load_yaml, short_repr
 
 from .faults import PlantFault, parse_plant_fault

@@ -14,7 +14,7 @@ from plc_ctrl.model import locate
 from plc_ctrl.model.locate import (
     _MitmLocator, _result, known_angle_sets, locate_configurations,
 )
-from plc_ctrl.model_cli import register
+from plc_ctrl.commands.model_cli import register
 
 STEP = math.radians(36.0)
 

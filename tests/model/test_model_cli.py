@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from plc_ctrl.model import ChainGeometry
-from plc_ctrl.model_cli import register
+from plc_ctrl.commands.model_cli import register
 from plc_ctrl.model.workspace import build_workspace
 
 
@@ -243,7 +243,7 @@ def test_stiffness_refuses_tension_above_the_tendon_limit(capsys):
 
 
 def test_pipe_config_carries_the_tendon_limits():
-    from plc_ctrl.cli import load_chain
+    from plc_ctrl.commands.cli import load_chain
 
     g = load_chain("config/pipe_robot.yaml", None)
     np.testing.assert_array_equal(g.max_tension_n, [80.0] * 13 + [60.0] * 3)

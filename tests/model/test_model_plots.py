@@ -3,7 +3,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from plc_ctrl import plots
+from plc_ctrl.commands import plots
 from plc_ctrl.model import ChainGeometry, stiffness as st
 from plc_ctrl.model.data import comparison_table_resource
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from plc_ctrl import model_cli
+from plc_ctrl.commands import model_cli
 from plc_ctrl.model import ChainGeometry
 from plc_ctrl.model.ik import solve_ik
 from plc_ctrl.model.workspace import load_or_build_workspace
