@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-fast bench clean
 
 $(PY):
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or: make PYTHON=python3)"; exit 1; }
@@ -19,6 +19,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# the quick loop while editing: every test but the slow ones (pytest -m slow runs those alone)
+test-fast: $(STAMP)
+	$(PY) -m pytest -m 'not slow'
 
 bench: $(STAMP)
 	@for b in tools/bench_*.py; do echo "# $$b"; $(PY) $$b || exit 1; done

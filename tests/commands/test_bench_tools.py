@@ -17,6 +17,7 @@ bench_realtime = importlib.import_module("bench_realtime")
 STEP = {"median_us", "p99_us", "max_us"}
 
 
+@pytest.mark.slow
 def test_bench_controller_results_and_triggers():
     r = bench_controller.bench(ROOT / "config" / "gripper.yaml", runs=1)
     assert r["state"] == "STOPPED" and r["config"] == "gripper.yaml"
@@ -47,6 +48,7 @@ def test_bench_scale_generates_chains_past_the_bus_budget():
     assert r["us_per_node_per_tick"] > 0
 
 
+@pytest.mark.slow
 def test_bench_realtime_puts_plcd_beside_a_null_loop_of_the_same_pacer():
     from plc_ctrl.config import load_config
     from plc_ctrl.shell.pacing import null_loop

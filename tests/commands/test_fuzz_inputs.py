@@ -23,6 +23,7 @@ fuzz = load_tool("fuzz")
 BUDGET = {"yaml": 200, "config": 150, "task": 250, "task_run": 20, "scenario": 120, "frames": 25}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", sorted(BUDGET))
 def test_fuzz_target_accepts_or_refuses_in_one_line(target):
     r = fuzz.run_target(target, BUDGET[target], seed_value=11)
@@ -80,6 +81,7 @@ def test_a_task_refusal_must_name_a_key_path():
         fuzz.check_task_refusal(ConfigError("fuzz.yaml: something is wrong somewhere"))
 
 
+@pytest.mark.slow
 def test_task_strategy_draws_every_step_kind_and_load_form():
     from hypothesis import HealthCheck, given, settings
 

@@ -137,6 +137,7 @@ def test_rings_are_circles_about_each_joint_axis():
     np.testing.assert_allclose(np.einsum("mnkc,mnc->mnk", rel, axis), 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_gif_has_one_frame_per_configuration(capsys, tmp_path):
     from PIL import Image
 
@@ -150,6 +151,7 @@ def test_the_gif_has_one_frame_per_configuration(capsys, tmp_path):
         assert im.size == (round(PICTURE_SIZE_IN[0] * GIF_DPI), round(PICTURE_SIZE_IN[1] * GIF_DPI))
 
 
+@pytest.mark.slow
 def test_plan_and_fk_pngs_are_images_of_the_stated_size(capsys, tmp_path):
     from PIL import Image
 

@@ -69,6 +69,7 @@ def test_recent_keeps_the_newest_in_order_and_counts_the_rest():
         Recent(0)
 
 
+@pytest.mark.slow
 def test_a_run_past_small_windows_keeps_the_newest_and_counts_the_dropped(monkeypatch):
     goals = _there_and_back(6)
     whole, whole_log = _run(goals)
@@ -103,6 +104,7 @@ def test_the_event_log_has_every_goals_end_the_window_dropped(monkeypatch):
     assert "no tooth configuration" in next(e for e in log.events if e["event"] == "goal_failed")["error"]
 
 
+@pytest.mark.slow
 def test_a_one_shot_run_that_fits_the_windows_returns_everything(monkeypatch):
     goals = _there_and_back(3)
     whole, _ = _run(goals)
@@ -115,6 +117,7 @@ def test_a_one_shot_run_that_fits_the_windows_returns_everything(monkeypatch):
     assert [g["where"] for g in fitted["goals"]] == [g.where for g in goals]
 
 
+@pytest.mark.slow
 def test_the_shipped_windows_hold_a_shipped_task_whole():
     from plc_ctrl.control.tasks import load_task
 
@@ -201,6 +204,7 @@ def test_records_dropped_before_the_api_read_them_end_unknown(monkeypatch):
 
 
 # -- the soak, past the windows ------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_soak_under_small_windows_runs_the_same_and_reports_the_dropped(monkeypatch):
     soak = load_tool("soak")
     whole = soak.soak(BENCH, 5000, seed=1)

@@ -16,6 +16,7 @@ from plc_ctrl.sim.faults import PlantFault
 from plc_ctrl.sim.scenario import Scenario
 
 from tests.conftest import InvariantChecker, assert_angles_equal, config_path
+import pytest
 
 R = math.radians
 
@@ -48,6 +49,7 @@ def logged(session):
     return events
 
 
+@pytest.mark.slow
 def test_after_an_estop_and_a_clear_the_next_move_runs():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     session = Session(cfg, SessionOptions())
@@ -174,6 +176,7 @@ class PipeLockstep:
             self.k += 1
 
 
+@pytest.mark.slow
 def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
     """A load the rear tendon cannot hold tips its rings and latches OVER_TENSION; cleared with
     the load still on, the held actuator cannot ease the tendon and the node latches again on
@@ -204,6 +207,7 @@ def test_a_clear_that_cannot_hold_says_what_latched_the_node_again():
         session.close()
 
 
+@pytest.mark.slow
 def test_a_group_is_not_softened_below_what_holds_the_shafts_wind_up():
     """Found by the pipe robot's soak: the shaft was left wound to 288 N·mm against its locked
     joints (what a 30 N ring holds) and a stiffness step took j16 to 10.7 N, whose teeth hold

@@ -24,6 +24,8 @@ from plc_ctrl.sim.loads import ExternalLoad
 
 from tests.conftest import InvariantChecker, config_path
 
+pytestmark = pytest.mark.slow  # (make test-fast leaves these out)
+
 PHASES = ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
 
 

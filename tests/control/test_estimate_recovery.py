@@ -58,6 +58,7 @@ def tip_mm(cfg, q_deg):
 
 # -- set_estimate ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_set_estimate_makes_a_joint_known_again():
     cfg = arm()
     r, events = slack_then(cfg, SetEstimate("arm", (None, None, 0.0, None, None), "s2"),
@@ -82,6 +83,7 @@ def test_set_estimate_of_a_slack_joint_is_refused():
 
 # -- locate --------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_locate_adopts_the_one_configuration_that_fits_the_measured_tip():
     cfg = arm()
     truth = [0, 0, 108, 0, 0]  # someone turned the compliant joint 3 by three teeth
@@ -114,6 +116,7 @@ def test_locate_with_no_fit_says_how_near_it_came():
 
 # -- the journal carries doubt --------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_uncertainty_survives_a_restart_and_a_refused_goal_exits_1(tmp_path, capsys):
     cfg_path = str(config_path("five_unit_arm.yaml"))
     t1 = tmp_path / "slack.yaml"
@@ -135,6 +138,7 @@ def test_uncertainty_survives_a_restart_and_a_refused_goal_exits_1(tmp_path, cap
     assert r["uncertain_joints"] == [3] and r["goals"][0]["outcome"] == "done"
 
 
+@pytest.mark.slow
 def test_a_run_whose_needed_joint_ends_uncertain_exits_1(capsys, tmp_path):
     """The reconfiguration completes (it sets every joint); then a twisting load lifts rings past
     their teeth: that goal's result is in doubt, and the exit code says so."""
@@ -207,6 +211,7 @@ def test_a_release_waits_until_its_in_motion_record_is_on_disk(tmp_path, monkeyp
 
 # -- more reasons for doubt -------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_relock_tooth_on_tooth_is_seen_seated_and_leaves_the_joint_uncertain():
     cfg = arm()
     # while compliant, turned 23°; the wound shaft turns it back ~5° (torque limit less friction over

@@ -93,6 +93,7 @@ def test_node_of_other_minor_protocol_is_accepted():
     assert r["state"] == "STOPPED"
 
 
+@pytest.mark.slow
 def test_malformed_frames_are_counted_and_the_task_completes():
     cfg = arm()
     channel = new_virtual_channel()

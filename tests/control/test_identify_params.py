@@ -29,6 +29,7 @@ def run(session, goals=(), max_s=10.0):
         session.close()
 
 
+@pytest.mark.slow
 def test_host_writes_the_configured_limits_into_every_node():
     cfg, s = session_for("gripper.yaml")
     for node in s.sim.nodes.values():  # factory values, all different from the config's

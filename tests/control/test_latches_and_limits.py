@@ -144,6 +144,7 @@ def test_config_refuses_a_shaft_lag_beyond_a_quarter_tooth():
         parse_config(d, "robot.yaml")
 
 
+@pytest.mark.slow
 def test_realtime_daemon_at_1khz_still_answers_sigterm(tmp_path):
     d = yaml.safe_load(config_path("bench_single_unit.yaml").read_text())
     d["control_rate_hz"] = 1000
@@ -185,6 +186,7 @@ def test_clear_faults_at_start_clears_and_connects():
     assert_angles_equal(r["q_deg_true"], [0, 0, 36, 0, 0])
 
 
+@pytest.mark.slow
 def test_realtime_daemon_holds_on_a_fault_and_sigusr1_clears_it(tmp_path):
     scenario = tmp_path / "dropout.yaml"
     scenario.write_text("description: node 2 silent\nbus:\n  - {kind: silence, node: 2, start_s: 1.0, end_s: 1.3}\n")

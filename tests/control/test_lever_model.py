@@ -138,6 +138,7 @@ TARGET_DEG = [72, 288, 252, 72, 0]
 FORCE_N = (-5.5, -0.8, -3.6)  # found by search: the default order tips joint 1 while joint 3 turns
 
 
+@pytest.mark.slow
 def test_an_order_whose_every_configuration_holds_is_chosen_and_named():
     cfg = arm()
     chain = cfg.chain("arm")
@@ -160,6 +161,7 @@ def test_an_order_whose_every_configuration_holds_is_chosen_and_named():
     assert started[0]["order"] == [3, 1, 4, 2]
 
 
+@pytest.mark.slow
 def test_the_given_order_would_have_tipped_a_ring_on_the_robot():
     """Why the order matters: the same load, the moves in joint order, nothing declared."""
     cfg = arm()

@@ -67,6 +67,7 @@ def test_the_dry_run_reports_how_long_each_change_takes(capsys, tmp_path):
     assert plan[1]["tension_n"] == {"j3": "slack"} and plan[1]["uncertain_after"] == [3]
 
 
+@pytest.mark.slow
 def test_a_joint_move_relocks_its_group_at_the_tension_it_had():
     cfg = arm()
     r, session, _, _ = run_task(cfg, {"stiffness": {"groups": ["j3"], "tension_n": 55}},
@@ -92,6 +93,7 @@ def test_a_move_with_a_soft_or_slack_group_on_its_chain_is_refused_naming_the_gr
     assert "group 'j2' is soft" in r["goals"][1]["error"] and r["fault"] is None
 
 
+@pytest.mark.slow
 def test_slack_makes_the_joints_uncertain_and_a_relock_keeps_them_so():
     cfg = arm()
     r, _, _, _ = run_task(cfg, {"stiffness": {"joints": [3], "tension_n": "slack"}},

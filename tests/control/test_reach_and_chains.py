@@ -22,6 +22,7 @@ def task(cfg, *steps):
     return parse_task({"name": "t", "steps": list(steps)}, cfg, "t.yaml")
 
 
+@pytest.mark.slow
 def test_reach_goes_to_the_true_nearest_tooth_configuration_and_says_where_it_got():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     target = [40.0, 20.0, 110.0]
@@ -75,6 +76,7 @@ def test_cost_stiffness_weighs_the_declared_load_direction():
     assert t.plan[0].reach["error_mm"] < 6
 
 
+@pytest.mark.slow
 def test_reach_on_the_pipe_robot_holds_the_rear_group():
     cfg = load_config(config_path("pipe_robot.yaml"))
     geometry = cfg.chain("pipe").geometry()
@@ -86,6 +88,7 @@ def test_reach_on_the_pipe_robot_holds_the_rear_group():
     assert r["state"] == "STOPPED" and r["goals"][0]["error_mm"] < 1e-3
 
 
+@pytest.mark.slow
 def test_both_fingers_move_at_once_in_well_under_the_time_of_one_after_the_other():
     cfg = load_config(config_path("gripper.yaml"))
     both = task(cfg, {"reconfigure": {"chains": {"left": [72, 36, 0], "right": [72, 36, 0]}}})

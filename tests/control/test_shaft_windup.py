@@ -74,6 +74,7 @@ def test_a_move_lands_on_its_planned_tooth_however_far_the_shaft_unwinds(tmp_pat
     assert abs(math.degrees(chain.twist_rad)) <= friction_lag_deg(cfg) + 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bias_nmm", [300.0, 700.0, -700.0])
 def test_a_torque_reading_gone_wrong_mid_move_leaves_the_joint_uncertain_not_wrong(tmp_path, bias_nmm):
     """A torque sensor that takes on an offset while the ring lets go moves the count (and the aim)

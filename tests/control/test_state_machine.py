@@ -34,6 +34,7 @@ def test_executing_holds_one_child_per_goal_kind_with_the_move_phases():
     assert MOVE_PHASES == ["RELEASE", "ROTATE", "LOCK", "VERIFY"]
 
 
+@pytest.mark.slow
 def test_robot_states_lists_the_nested_states_as_entered():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     r, _, _ = lockstep(cfg, [MoveJoint("arm", 2, math.radians(36)), Wait(0.1),

@@ -182,6 +182,7 @@ def _parse_decode(line: str, msg) -> tuple[list[int], list[float]]:
     return raw, phys
 
 
+@pytest.mark.slow
 def test_harness_reports_version_and_hash(harness):
     (line,) = harness(["V"])
     assert line == f"V {fp.PROTOCOL_VERSION[0]} {fp.PROTOCOL_VERSION[1]} {fp.dbc_hash()} {fp.NODE_ID_MASK}"

@@ -86,6 +86,7 @@ def test_a_codec_from_another_dbc_is_not_used():
     assert fp._generated_codec_if_fresh(_codec, fp.dbc_hash()) is _codec
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["another hash", "broken"])
 def test_import_falls_back_to_cantools_for_a_stale_or_broken_codec(tmp_path, damage):
     pkg = tmp_path / "firmware_protocol"
@@ -179,6 +180,7 @@ def _frame_or_refused(encode, name, node_id, values):
         return REFUSED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(MESSAGES))
 def test_encode_matches_cantools(name):
     msg = MESSAGES[name]
@@ -246,6 +248,7 @@ def _decoded_or_refused(decode, frame):
 KNOWN_IDS = sorted({0} | {m.frame_id | n for m in DB.messages if m.frame_id for n in (0, 1, 2, 64, 126, 127)})
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(can_id=st.one_of(st.sampled_from(KNOWN_IDS), st.sampled_from(KNOWN_IDS), st.integers(-3, 0x802),
                         st.integers(-(2**40), 2**40)),

@@ -32,6 +32,7 @@ KNOWN_IDS = _known_ids()
 # garbage in: a Decoded or a ProtocolError, never anything else
 
 
+@pytest.mark.slow
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(base=st.sampled_from(BASE_IDS), node=st.integers(0, fp.NODE_ID_MASK),
        data=st.binary(min_size=0, max_size=64))
@@ -52,6 +53,7 @@ def test_random_bytes_on_every_base_and_node_decode_or_fail_cleanly(base, node, 
         assert isinstance(v, (int, float)) and math.isfinite(v)
 
 
+@pytest.mark.slow
 @settings(max_examples=1500, deadline=None)
 @given(can_id=st.integers(-(2**31), 2**31), data=st.binary(min_size=0, max_size=16))
 def test_any_id_decodes_or_fails_cleanly(can_id, data):
@@ -64,6 +66,7 @@ def test_any_id_decodes_or_fails_cleanly(can_id, data):
     assert isinstance(d, fp.Decoded)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(name=st.sampled_from(fp.message_names()), node=st.integers(1, fp.NODE_ID_MASK), data=st.data())
 def test_right_length_always_decodes(name, node, data):
@@ -103,6 +106,7 @@ def _values_for(msg) -> st.SearchStrategy:
     return st.fixed_dictionaries({s.name: _signal_value(s) for s in msg.signals})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", fp.message_names())
 def test_round_trip_within_one_lsb(name):
     msg = MESSAGES[name]

@@ -328,6 +328,7 @@ def test_every_perched_joint_of_a_multi_joint_group_shortens_its_slack():
 # codec, C, and the test invariant
 
 
+@pytest.mark.slow
 def test_tension_setpoint_round_trips_in_python_and_c(harness):  # noqa: F811
     values = {"position_mm": 5.125, "mode": 2, "counter": 200, "tension_n": 42.42}
     f = encode("TendonSetpoint", 3, **values)

@@ -45,6 +45,7 @@ def joint(fast):
     return make_joint_machine([j], fast=fast), j
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("by_name", [False, True])
 def test_the_robot_table_is_the_hierarchical_machine(by_name):
     states = state_names(robot_states())

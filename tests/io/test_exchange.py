@@ -51,6 +51,7 @@ def test_the_exchange_is_used_in_lockstep_and_python_can_when_asked_or_on_a_name
     s.close()
 
 
+@pytest.mark.slow
 def test_same_frames_in_the_same_order_as_the_virtual_bus():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     goals = [MoveJoint("arm", 2, R(72)), MoveJoint("arm", 5, R(-36))]
@@ -63,6 +64,7 @@ def test_same_frames_in_the_same_order_as_the_virtual_bus():
     assert ra["bus"] == rb["bus"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault", [
     Drop(match=by_message("TendonStatus"), rate=0.2, direction="rx"),
     Delay(match=by_message("TendonSetpoint"), rate=0.1, steps=3, direction="tx"),

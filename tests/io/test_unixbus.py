@@ -166,6 +166,7 @@ def test_late_joiner_and_departure(open_bus, channel):
     assert [number_of(m) for m in recv_n(a, 1)] == [4]
 
 
+@pytest.mark.slow
 def test_peer_that_never_reads_costs_it_frames_not_the_sender(open_bus):
     sender, good, lazy = open_bus(), open_bus(), open_bus()
     got = []

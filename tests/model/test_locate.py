@@ -54,6 +54,7 @@ SMALL_CHAINS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("geom", SMALL_CHAINS, ids=lambda g: g.name)
 def test_matches_brute_force_with_some_joints_known(geom):
     rng = np.random.default_rng(geom.n)
@@ -136,6 +137,7 @@ def test_known_joints_are_always_respected():
 PIPE = ChainGeometry.paper_arm(16, name="pipe")
 
 
+@pytest.mark.slow
 def test_pipe_robot_with_the_rear_group_unknown_is_exact_and_bounded():
     truth = np.random.default_rng(16).integers(0, 10, 16) * STEP
     known = truth.copy()
@@ -152,6 +154,7 @@ def test_pipe_robot_with_the_rear_group_unknown_is_exact_and_bounded():
     assert peak < 256 * 2**20
 
 
+@pytest.mark.slow
 def test_caps_say_at_least(monkeypatch):
     # small blocks and chunks, so that counting can stop between them
     monkeypatch.setattr(locate, "MAX_INNER_CONFIGURATIONS", 100)
@@ -221,6 +224,7 @@ def test_cli_unique_answer_json(capsys):
     assert d["method"] == "enumerate" and d["unknown_joints"] == [2, 4]
 
 
+@pytest.mark.slow
 def test_cli_many_and_none(capsys):
     rc, out, _ = run(capsys, ["locate", "--config", "c.yaml", "--tip-mm", "40", "20", "110", "--tolerance-mm", "15",
                               "--json"])

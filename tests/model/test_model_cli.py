@@ -63,6 +63,7 @@ def test_fk_human_and_bad_input(capsys):
     assert rc == 2 and "nope" in err
 
 
+@pytest.mark.slow
 def test_ik_json_reachable_target(capsys, tmp_path):
     q = [36, 288, 0, 144, 324]
     _, p = ARM.fk(np.radians(q))
@@ -127,6 +128,7 @@ def test_stiffness_json(capsys):
     assert rc == 0 and "N/mm" in out
 
 
+@pytest.mark.slow
 def test_workspace_json_and_plot(capsys, tmp_path):
     small = ChainGeometry.paper_arm(3, name="small")
     png = tmp_path / "ws.png"
@@ -141,6 +143,7 @@ def test_workspace_json_and_plot(capsys, tmp_path):
     assert rc == 2 and "configurations" in err
 
 
+@pytest.mark.slow
 def test_stiffness_plot(capsys, tmp_path):
     small = ChainGeometry.paper_arm(3, name="small")
     png = tmp_path / "a.png"
@@ -167,6 +170,7 @@ def test_missing_matplotlib_message(capsys, tmp_path, monkeypatch):
 
 
 # --------------------------------------------------------------------------- batch, reach, limits
+@pytest.mark.slow
 def test_ik_targets_file_equals_one_by_one(capsys, tmp_path):
     rng = np.random.default_rng(8)
     tips = ARM.fk(rng.integers(0, 10, (6, 5)) * math.radians(36))[1] + rng.normal(0, 1.0, (6, 3))
@@ -186,6 +190,7 @@ def test_ik_targets_file_equals_one_by_one(capsys, tmp_path):
         assert {k: single[k] for k in res} == res
 
 
+@pytest.mark.slow
 def test_ik_far_target_answers_but_is_not_reachable(capsys, tmp_path):
     rc, out, err = run(capsys, ["ik", "--config", "c.yaml", "--target-mm", "0", "0", "600", "--json"])
     d = json.loads(out)
@@ -269,6 +274,7 @@ def test_numeric_arguments_are_checked(capsys, argv, message):
     assert err.count("\n") == 1 and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_json_never_holds_nan_or_infinity(capsys):
     def strict(text):
         return json.loads(text, parse_constant=lambda c: pytest.fail(f"JSON constant {c}"))

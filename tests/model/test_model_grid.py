@@ -25,6 +25,7 @@ def test_near_mask_never_misses_a_near_point(reach):
     assert (~near).sum() > len(queries) // 4  # it prunes
 
 
+@pytest.mark.slow
 def test_cell_index_nearest_is_exact():
     rng = np.random.default_rng(5)
     pts = np.round(cloud(rng), 1)  # many exact ties

@@ -39,11 +39,13 @@ def _check_against_bruteforce(geom, ws, targets, rng):
         np.testing.assert_allclose(geom.fk(a.q_rad)[1], a.position_mm, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_kdtree_and_mitm_agree_with_bruteforce_n5(arm5, ws5):
     rng = np.random.default_rng(5)
     _check_against_bruteforce(arm5, ws5, _targets(ws5, rng, 30), rng)
 
 
+@pytest.mark.slow
 def test_kdtree_and_mitm_agree_with_bruteforce_n6(arm6, ws6):
     rng = np.random.default_rng(6)
     _check_against_bruteforce(arm6, ws6, _targets(ws6, rng, 12), rng)
@@ -67,6 +69,7 @@ def test_wrap_aware_tie_break_picks_324_over_72():
     assert reference_cost(np.radians([[324.0, 0.0]]), [0.0, 0.0])[0] == pytest.approx(math.radians(36))
 
 
+@pytest.mark.slow
 def test_wrap_aware_tie_break_in_a_chain():
     # unit 1 straight: the tip depends only on q1 + q2, so (q1, q2) with q1+q2 = 324 all tie
     g = ChainGeometry(name="dup", length_mm=[30.0, 30.0], beta_rad=[0.0, math.radians(30)])
@@ -77,6 +80,7 @@ def test_wrap_aware_tie_break_in_a_chain():
     assert sorted(np.round(np.degrees(r.q_rad)) % 360) == [0.0, 324.0]
 
 
+@pytest.mark.slow
 def test_moves_cost_prefers_fewer_moves():
     g = ChainGeometry(name="dup", length_mm=[30.0, 30.0], beta_rad=[0.0, math.radians(30)])
     ref = np.radians([36.0, 36.0])
@@ -148,6 +152,7 @@ def test_bad_method_and_cost(arm5):
         select_configuration(np.zeros((2, 5)), np.zeros(5), "cheapest")
 
 
+@pytest.mark.slow
 def test_mitm_exact_on_irregular_chain():
     # 7 joints, 6 teeth, mixed lengths/bends (one straight unit) and a tool: vs brute force
     g = ChainGeometry(name="odd", length_mm=[30, 25, 30, 20, 35, 30, 28.0],
@@ -182,6 +187,7 @@ def _mixed_targets(ws, rng, k):
     return np.vstack([on, near, box, axis, P[:5]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["ws5", "ws6"])
 def test_single_target_fast_path_equals_the_tree_path(which, request):
     from plc_ctrl.model.ik import _ik_kdtree_tree
@@ -242,6 +248,7 @@ def test_solve_ik_batch_equals_solve_ik_for_both_methods(arm5, ws5):
             _same(batch.result(i), solve_ik(arm5, t, ref, method=method, workspace=ws5))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["ws5", "ws6"])
 def test_mitm_near_mask_path_agrees_with_brute_force(which, request, monkeypatch):
     """Force the near-mask onto small chains (it is only built for >= 10^4 proximal rows)."""
@@ -274,6 +281,7 @@ def test_unknown_cost_is_refused_on_the_fast_path(ws5):
         ik_kdtree(ws5, t, np.zeros(5), "cheapest")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("geom", [
     ChainGeometry(name="one", length_mm=[30.0], beta_rad=[0.5], teeth=2),  # 2 points: k=4 finds fewer
     ChainGeometry(name="still", length_mm=[30.0, 20.0], beta_rad=[0.5, 0.3], teeth=1),  # 1 point
@@ -333,6 +341,7 @@ def _check_paths_agree(ws, rows, cost, kw):
         _same(batch.result(i), g)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.tuples(_target, st.lists(st.integers(0, 9), min_size=5, max_size=5)), min_size=1, max_size=12),
        st.sampled_from(["reference", "moves", "stiffness"]))
@@ -349,6 +358,7 @@ def ws_shared():
                                          beta_rad=[0.4, 0.0, math.radians(30), 0.3]))
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(_target, st.lists(st.integers(0, 9), min_size=4, max_size=4)), min_size=1, max_size=8),
        st.sampled_from(["reference", "moves"]))

@@ -7,6 +7,8 @@ from plc_ctrl.commands import plots
 from plc_ctrl.model import ChainGeometry, stiffness as st
 from plc_ctrl.model.data import comparison_table_resource
 
+pytestmark = pytest.mark.slow  # (make test-fast leaves these out)
+
 
 def test_plots_write_pngs(tmp_path):
     g = ChainGeometry.paper_arm(1)

@@ -18,6 +18,7 @@ def arm():
     return ChainGeometry(name="arm", length_mm=np.full(5, 30.0), beta_rad=np.full(5, math.radians(30)))
 
 
+@pytest.mark.slow
 def test_exact_ties_give_the_same_configuration_in_both_solvers():
     g = arm()
     rng = np.random.default_rng(3)
@@ -39,6 +40,7 @@ def test_reviewed_tie_case():
     assert np.allclose(a.q_rad, b.q_rad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content", [b"", b"PK\x03\x04garbage"])
 def test_corrupt_cache_is_rebuilt(tmp_path, content):
     path = tmp_path / "ws.npz"
@@ -58,6 +60,7 @@ def _cli(args, capsys):
     return rc, capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_unwritable_cache_is_a_clear_error(tmp_path, capsys):
     rc, out = _cli(["workspace", "--config", "x.yaml", "--cache", str(tmp_path), "--json"], capsys)
     assert rc == 2

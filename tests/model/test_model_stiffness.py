@@ -81,6 +81,7 @@ def test_directional_and_anisotropy():
     assert directional.max() / directional.min() > 1.5  # anisotropic
 
 
+@pytest.mark.slow
 def test_anisotropy_over_all_configurations(ws5):
     g = ChainGeometry.paper_arm(5)
     C = st.firmed_compliance_q(g, ws5.all_q_rad())

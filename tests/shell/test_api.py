@@ -122,6 +122,7 @@ def plcd(tmp_path):
     d.kill()
 
 
+@pytest.mark.slow
 def test_status_has_the_result_shapes_and_the_socket_is_private(plcd):
     api = plcd.api()
     s = plcd.wait_state(api, "IDLE")
@@ -144,6 +145,7 @@ def test_status_has_the_result_shapes_and_the_socket_is_private(plcd):
     assert not plcd.sock.exists()  # removed at exit
 
 
+@pytest.mark.slow
 def test_bad_requests_get_one_line_errors_and_the_connection_stays_usable(plcd):
     api = plcd.api()
     bad = [
@@ -168,6 +170,7 @@ def test_bad_requests_get_one_line_errors_and_the_connection_stays_usable(plcd):
     assert api.result("status")["robot"] == "five_unit_arm"  # still usable
 
 
+@pytest.mark.slow
 def test_submit_is_dry_run_and_refused_whole_then_runs_and_waits(plcd, tmp_path):
     api = plcd.api()
     plcd.wait_state(api, "IDLE")
@@ -201,6 +204,7 @@ def test_submit_is_dry_run_and_refused_whole_then_runs_and_waits(plcd, tmp_path)
     assert api.result("status")["q_deg_estimated"] == [0.0, 0.0, 0.0, 0.0, 0.0]
 
 
+@pytest.mark.slow
 def test_goals_that_do_not_all_succeed_make_submit_wait_exit_1(plcd, tmp_path, capsys):
     import threading
 
@@ -220,6 +224,7 @@ def test_goals_that_do_not_all_succeed_make_submit_wait_exit_1(plcd, tmp_path, c
     assert "submission 1: not every goal done" in out and "#1 steps[1] wait: aborted: fault" in out
 
 
+@pytest.mark.slow
 def test_estop_faults_at_once_clear_resumes_and_events_stream(plcd):
     watcher = plcd.api()
     api = plcd.api()
@@ -256,6 +261,7 @@ def test_estop_faults_at_once_clear_resumes_and_events_stream(plcd):
     assert r["state"] == "STOPPED"
 
 
+@pytest.mark.slow
 def test_stop_through_the_api_ends_the_session_cleanly(plcd):
     api = plcd.api()
     plcd.wait_state(api, "IDLE")
@@ -364,6 +370,7 @@ def test_at_most_max_clients_and_a_peer_of_another_uid_is_refused(tmp_path):
     assert _serve(tmp_path / "u", other_uid, allowed_uid=os.getuid() + 1) == 1
 
 
+@pytest.mark.slow
 def test_a_slow_subscriber_is_dropped_not_waited_for(tmp_path):
     def body(path, server):
         slow = Api(path)
@@ -379,6 +386,7 @@ def test_a_slow_subscriber_is_dropped_not_waited_for(tmp_path):
     assert _serve(tmp_path, body, samples_hz=250, max_buffer_bytes=16 * 1024)
 
 
+@pytest.mark.slow
 def test_one_step_ops_are_task_steps_dry_run_and_queued(tmp_path):
     def body(path, server):
         api = Api(path)
@@ -394,6 +402,7 @@ def test_one_step_ops_are_task_steps_dry_run_and_queued(tmp_path):
     assert _serve(tmp_path, body)
 
 
+@pytest.mark.slow
 def test_an_idle_connection_is_closed_and_waits_are_bounded_per_connection(tmp_path):
     def body(path, server):
         idle = Api(path)

@@ -25,6 +25,8 @@ from plc_ctrl.commands import client
 from tests.conftest import ROOT, config_path
 from tests.shell.test_api import ARM, WAIT_S, Api, Plcd, plcd, until  # noqa: F401  (plcd: the fixture)
 
+pytestmark = pytest.mark.slow  # (make test-fast leaves these out)
+
 
 def healthy(api: Api) -> dict:
     """The robot ticks on, out of FAULT, every node OPERATIONAL without faults."""

@@ -72,6 +72,7 @@ def kernel_says_no(monkeypatch):
     monkeypatch.setattr(realtime.ctypes, "get_errno", lambda: errno.ENOMEM)
 
 
+@pytest.mark.slow
 def test_every_refused_request_is_one_line_and_the_loop_carries_on(kernel_says_no, capsys):
     cfg = load_config(config_path("five_unit_arm.yaml"))
     gc_was = gc.isenabled()
@@ -89,6 +90,7 @@ def test_every_refused_request_is_one_line_and_the_loop_carries_on(kernel_says_n
     assert gc.isenabled() == gc_was and gc.get_freeze_count() == 0  # restored when the loop ended
 
 
+@pytest.mark.slow
 def test_without_rt_the_loop_asks_for_nothing_and_reports_its_timing():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     policy, affinity = os.sched_getscheduler(0), os.sched_getaffinity(0)
@@ -99,6 +101,7 @@ def test_without_rt_the_loop_asks_for_nothing_and_reports_its_timing():
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == (policy, affinity)
 
 
+@pytest.mark.slow
 def test_plcd_rt_runs_with_what_the_kernel_grants_and_says_what_it_refused(tmp_path):
     """Granted or not (root here, maybe not in CI), plcd --rt --cpu runs and reports it."""
     cpu = min(os.sched_getaffinity(0))
@@ -160,6 +163,7 @@ def test_the_pacer_never_wakes_before_its_instant_and_spins_at_most_its_margin()
         assert pacer.kind == ("timerfd" if use_timerfd and sys.platform == "linux" else "sleep")
 
 
+@pytest.mark.slow
 def test_garbage_is_collected_only_with_time_to_spare_unless_it_piles_up():
     policy = GcPolicy()
     was = gc.isenabled()

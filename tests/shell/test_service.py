@@ -35,6 +35,7 @@ def recording(tmp_path_factory):
     return d / "r", json.loads(rc.stdout)
 
 
+@pytest.mark.slow
 def test_cantools_decodes_every_frame_of_a_recording(recording, tmp_path):
     rec, result = recording
     dbc = tmp_path / "robot.dbc"
@@ -126,6 +127,7 @@ def test_telemetry_mcap_has_the_channels_and_the_scene(recording):
     assert "goal_done" in events and "stopped" in events
 
 
+@pytest.mark.slow
 def test_a_realtime_recording_with_api_submits_replays_identically(tmp_path):
     """The real-time shell's calls (a goal through the API, journal acknowledgements from the
     writer thread, the stop) are recorded between the ticks they came between."""
@@ -146,6 +148,7 @@ def test_a_realtime_recording_with_api_submits_replays_identically(tmp_path):
 
 
 # -- sessions that end -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_duration_ends_a_session_held_in_fault(tmp_path):
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "plc_ctrl.shell.daemon", "--config", ARM, "--sim", "--scenario",
@@ -191,6 +194,7 @@ def test_a_stop_in_progress_says_what_it_waits_for():
 
 
 # -- the event log -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_event_log_starts_each_session_with_a_record_and_stamps_wall_clock(tmp_path):
     state = tmp_path / "state"
     assert daemon.main(["--config", ARM, "--sim", "--run", TASK, "--state-dir", str(state), "--json"]) == 0
@@ -242,6 +246,7 @@ def test_sd_notify_reaches_the_notify_socket_and_is_silent_without_one(tmp_path,
     assert sdnotify.watchdog_period_s() is None  # meant for another process
 
 
+@pytest.mark.slow
 def test_plcd_says_ready_after_the_handshake_and_feeds_the_watchdog(tmp_path):
     path = tmp_path / "notify"
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:

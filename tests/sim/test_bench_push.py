@@ -57,6 +57,7 @@ def test_return_path_shows_hysteresis(geometry):
     assert r.force_n[-1] == 0.0 and r.opening_rad[-1] == 0.0  # the teeth reseat at the end
 
 
+@pytest.mark.slow
 def test_cli_json_and_plot(tmp_path, capsys):
     png = tmp_path / "push.png"
     rc = cli.main(["experiment", "bench-push", "--config", str(config_path("bench_single_unit.yaml")),

@@ -57,6 +57,7 @@ def run(cfg, goals, fast, *, scenario=None, faults=()):
     return steps, frames, r, quiet[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config, goals, scenario, faults", [
     ("gripper.yaml", [MoveJoint("left", 1, R(72)), Wait(0.5), MoveJoint("right", 3, R(-36))], None, ()),
     ("five_unit_arm.yaml", [MoveJoint("arm", 2, R(36)), SetStiffness("arm", ("j1", "j2"), 20.0), SetStiffness("arm", ("j4",), "slack"), Wait(0.3)], None,

@@ -90,6 +90,7 @@ def _run_logged(session, goals, max_s=10.0):
     return r, log
 
 
+@pytest.mark.slow
 def test_host_reports_rings_tipping_while_the_chain_is_still():
     """The detective model: a locked tendon's tension above what its position explains is a ring
     tipped open; a lift of a tooth height or more means its teeth may have let go."""
@@ -137,6 +138,7 @@ def test_a_tipping_group_blocks_the_next_move():
     assert r["uncertain_joints"] == [1, 2, 3] and r["q_deg_true"][3:] == r["q_deg_estimated"][3:]
 
 
+@pytest.mark.slow
 def test_a_plain_move_into_a_seated_screw_stalls_the_shaft_and_the_locked_teeth_hold():
     """move_joint knows nothing of screws: it drives at the shaft's full torque. Past the seat the
     shaft stalls at its limit (STALL); on the straight pipe robot the reaction about each locked
@@ -185,6 +187,7 @@ def test_scenario_node_dropout_latches_fault_naming_the_node(capsys):
     assert r["injected"]["silenced"] > 0
 
 
+@pytest.mark.slow
 def test_scenario_gripper_bottle_reports_tipping(capsys):
     rc, r = _plcd_json(capsys, "--config", str(config_path("gripper.yaml")), "--sim",
                        "--run", str(CONFIG_DIR / "tasks" / "gripper_fingertip.yaml"),
@@ -197,6 +200,7 @@ def test_scenario_gripper_bottle_reports_tipping(capsys):
         assert_angles_equal(r["q_deg_estimated"][chain], r["q_deg_true"][chain])
 
 
+@pytest.mark.slow
 def test_scenario_pipe_wall_push_below_threshold_stays_firm(capsys):
     rc, r = _plcd_json(capsys, "--config", str(config_path("pipe_robot.yaml")), "--sim",
                        "--run", str(CONFIG_DIR / "tasks" / "pipe_front.yaml"),

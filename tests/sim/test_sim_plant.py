@@ -138,6 +138,7 @@ def test_stuck_actuator_is_caught_by_its_tracking_error():
     assert r["uncertain_joints"] == [2]
 
 
+@pytest.mark.slow
 def test_jammed_joint_stalls_the_shaft_and_faults():
     cfg = arm()
     r, session = run_with_faults(cfg, [MoveJoint("arm", 5, math.radians(108))],

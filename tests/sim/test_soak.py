@@ -24,6 +24,7 @@ soak = load_tool("soak")
 TICKS = 10_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", SHIPPED_CONFIGS)
 def test_soak_holds_the_invariants_and_exercises_the_robot(config):
     r = soak.soak(config, TICKS, seed=1)
@@ -136,6 +137,7 @@ def _run(session, cfg, k: int, seconds: float) -> int:
     return k
 
 
+@pytest.mark.slow
 def test_a_stiffness_steps_load_comes_on_when_the_step_is_done():
     """Found by the 10^6-tick soak of the pipe robot: a step making the rear slack declared a tip
     load (3.6 N; the dry run checks it with the tensions after the change, where a slack group

@@ -20,6 +20,7 @@ from tests.conftest import CONFIG_DIR, RealtimeDaemon, assert_angles_equal, conf
 TARGET_DEG = [36, 72, 0, 288, 144]
 
 
+@pytest.mark.slow
 def test_demo_end_to_end_json(capsys, tmp_path):
     rc = daemon.main(["--config", str(config_path("five_unit_arm.yaml")), "--sim",
                       "--run", str(CONFIG_DIR / "tasks" / "arm_reconfigure.yaml"), "--json",
@@ -47,6 +48,7 @@ def test_demo_end_to_end_json(capsys, tmp_path):
     assert journal["in_motion"] == {} and journal["uncertain"] == {}
 
 
+@pytest.mark.slow
 def test_demo_tip_matches_forward_kinematics():
     from plc_ctrl.model.kinematics import chain_fk
 
@@ -57,6 +59,7 @@ def test_demo_tip_matches_forward_kinematics():
     assert r["tip_mm"] == pytest.approx(list(p), abs=1e-3)
 
 
+@pytest.mark.slow
 def test_demo_invariants_hold_on_every_tick():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     task = load_task(CONFIG_DIR / "tasks" / "arm_reconfigure.yaml", cfg)
@@ -68,6 +71,7 @@ def test_demo_invariants_hold_on_every_tick():
     assert 30.0 <= chk.max_commanded_tension_n <= 60.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config,chain,joint,q_deg", [
     ("five_unit_arm.yaml", "arm", 2, 324),
     ("gripper.yaml", "right", 3, 36),
@@ -89,6 +93,7 @@ def test_one_joint_move_on_each_shipped_config(config, chain, joint, q_deg):
     assert r["all_locked"]
 
 
+@pytest.mark.slow
 def test_shipped_tasks_run_on_their_configs():
     pairs = [("gripper.yaml", "gripper_fingertip.yaml"), ("pipe_robot.yaml", "pipe_front.yaml")]
     for config, task_file in pairs:
@@ -108,6 +113,7 @@ def _frame_log(cfg, goals):
     return frames, r
 
 
+@pytest.mark.slow
 def test_determinism_identical_frame_sequence():
     cfg = load_config(config_path("five_unit_arm.yaml"))
     goals = [Reconfigure("arm", tuple(math.radians(q) for q in TARGET_DEG))]
@@ -158,6 +164,7 @@ def test_determinism_controller_alone_same_inputs_same_outputs():
     assert_angles_equal(replay.q_deg()["left"], [0, 324, 0])
 
 
+@pytest.mark.slow
 def test_realtime_daemon_sigterm_exits_cleanly_all_locked(tmp_path):
     d = RealtimeDaemon(tmp_path, "--config", str(config_path("five_unit_arm.yaml")))
     d.wait_for('"event": "ready"')
@@ -190,6 +197,7 @@ def test_daemon_bad_task_exits_2_with_message(tmp_path, capsys):
     assert "steps[0].reconfigure.q_deg[2]: must be a multiple of 36° (a tooth), got 40" in err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [p.name for p in sorted(CONFIG_DIR.glob("*.yaml"))])
 def test_every_shipped_config_moves_the_last_joint_of_every_chain(config):
     """Golden batch over every shipped config: one tooth on each chain's last joint, all checked."""
@@ -205,6 +213,7 @@ def test_every_shipped_config_moves_the_last_joint_of_every_chain(config):
     assert chk.shaft_moves > 0
 
 
+@pytest.mark.slow
 def test_determinism_with_seeded_bus_faults_same_frames_and_same_event_log():
     """Same config + task + seed → the identical frame sequence and event log (virtual timestamps),
     even with random frame drops injected on the bus."""

@@ -53,6 +53,7 @@ def test_a_snapped_tendon_makes_its_joint_uncertain_even_after_the_fault(capsys,
     honest(r)
 
 
+@pytest.mark.slow
 def test_softening_under_an_undeclared_load_is_watched_through_the_ramp(capsys, tmp_path):
     task = "name: s\nsteps:\n  - wait: {seconds: 1}\n  - stiffness: {tension_n: soft}\n  - wait: {seconds: 2}\n"
     rc, r = plcd(capsys, tmp_path, task, "loads:\n  - {chain: arm, force_n: [0, -3, -3], profile: [[0.5, 0], [0.8, 1], [100, 1]]}\n")
@@ -60,6 +61,7 @@ def test_softening_under_an_undeclared_load_is_watched_through_the_ramp(capsys, 
     honest(r)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start_s", [1.132, 1.14, 1.148, 1.156])
 def test_a_hand_turn_while_the_ring_relocks_is_seen(capsys, tmp_path, start_s):
     rc, r = plcd(capsys, tmp_path, ARM_RECONFIGURE,
@@ -69,6 +71,7 @@ def test_a_hand_turn_while_the_ring_relocks_is_seen(capsys, tmp_path, start_s):
         assert 1 in r["uncertain_joints"] and rc == 1
 
 
+@pytest.mark.slow
 def test_a_spiked_shaft_sample_at_the_start_of_a_turn_is_refused(capsys, tmp_path):
     for start_s in (0.556, 0.560):
         rc, r = plcd(capsys, tmp_path, ARM_RECONFIGURE,
@@ -101,6 +104,7 @@ def test_locate_refuses_a_slack_joint_in_the_dry_run_and_at_run_time(capsys, tmp
     assert "joint 3 is not locked (group 'j3' is slack)" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_medium_preset_at_the_lock_tension_still_lets_other_joints_move(capsys, tmp_path):
     task = ("name: m\nsteps:\n  - stiffness: {tension_n: medium}\n"
             "  - reconfigure: {q_deg: [36, 72, 0, 288, 144]}\n")
@@ -109,6 +113,7 @@ def test_the_medium_preset_at_the_lock_tension_still_lets_other_joints_move(caps
     assert r["q_deg_true"] == [36.0, 72.0, 0.0, 288.0, 144.0]
 
 
+@pytest.mark.slow
 def test_auto_and_declared_loads_are_refused_while_a_joint_of_the_chain_is_uncertain(capsys, tmp_path):
     task = ("name: a\nsteps:\n  - wait: {seconds: 3}\n"
             "  - stiffness: {tension_n: auto, load: {force_n: [0, -3.6, -3.6]}}\n")
@@ -143,6 +148,7 @@ def _catches(pid: int, signum: int) -> bool:
     return bool(mask >> (signum - 1) & 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGUSR1", "SIGTERM"])
 def test_a_signal_during_start_up_does_not_kill_plcd(sig):
     """The signal is sent the moment plcd's handler exists — while it still imports its modules

@@ -141,6 +141,7 @@ def test_a_pressing_sponge_keeps_the_plant_off_its_quiet_steps(cfg):
 
 # --- soft grasp (fig:demo A) -------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_soft_grasp_tips_the_rings_the_fingers_conform_and_the_moved_joints_are_uncertain(cfg):
     contacts = ContactLog()
     r, session, checker = run_task(cfg, "gripper_soft_grasp.yaml", "gripper_sponge.yaml", hooks=[contacts])
@@ -187,6 +188,7 @@ def test_the_shipped_grasp_shapes_are_the_lever_models_best(cfg, force_n, gap_mm
     assert shape in shapes[np.isclose(need, best)].tolist()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task, scenario, shape, tensions", [
     ("gripper_firm_grasp.yaml", "gripper_firm_bottle.yaml", ([36, 252, 72], [324, 108, 288]), (45.49, 37.51, 30.0)),
     ("gripper_firm_weight.yaml", "gripper_firm_weight.yaml", ([0, 0, 36], [0, 0, 324]), (50.0, 50.0, 50.0)),
@@ -234,6 +236,7 @@ def test_a_firm_grasp_beyond_the_maximum_tension_is_refused_by_the_dry_run(tmp_p
 
 # --- rotation while holding (fig:demo C) -------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task, right", [
     ("gripper_rotate_fingertip.yaml", [0, 0, 36]),
     ("gripper_rotate_finger.yaml", [36, 0, 324]),

@@ -99,6 +99,7 @@ def test_the_dry_run_accepts_the_task(name, capsys):
     assert capsys.readouterr().out.startswith(f"{path}: ok: ")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("joint", JOINTS)
 def test_one_joint_through_ten_teeth_draws_a_circle_about_its_axis(cfg, joint):
     task, result, done, checker = run_task(cfg, f"arm_joint{joint}_circle.yaml")
@@ -147,6 +148,7 @@ def random_start_deg(name: str) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 10, size=5) * TOOTH_DEG
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, reversals", [("arm_c_shape.yaml", 0), ("arm_s_shape.yaml", 1)])
 def test_a_c_or_an_s_from_a_random_start(cfg, name, reversals):
     task, result, done, checker = run_task(cfg, name)

@@ -70,6 +70,7 @@ def insert_and_screw():
     return cfg, r, session.sim.chains["pipe"], chk
 
 
+@pytest.mark.slow
 def test_insert_and_screw_ends_seated_with_the_rear_uncertain_and_the_front_right(insert_and_screw):
     cfg, r, plant, chk = insert_and_screw
     assert r["state"] == "STOPPED" and r["fault"] is None

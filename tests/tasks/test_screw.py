@@ -53,6 +53,7 @@ def run(steps, sc, *, before=None, shape=None):
     return r, session.sim.chains["pipe"], torque, chk
 
 
+@pytest.mark.slow
 def test_the_shipped_screw_task_seats_and_relocks_with_the_estimate_right(capsys):
     rc = daemon.main(["--config", str(config_path("pipe_robot.yaml")), "--sim", "--json",
                       "--scenario", str(CONFIG_DIR / "scenarios" / "pipe_screw.yaml"),
@@ -70,6 +71,7 @@ def test_the_shipped_screw_task_seats_and_relocks_with_the_estimate_right(capsys
     assert r["q_deg_true"][15] % 360.0 == pytest.approx(0.0, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_the_drive_never_exceeds_its_cap_and_the_node_limit_is_untouched():
     r, plant, torque, chk = run([screw_step()], scenario())
     assert r["state"] == "STOPPED" and r["goals"][0]["seated"]
@@ -84,6 +86,7 @@ def test_the_drive_never_exceeds_its_cap_and_the_node_limit_is_untouched():
     assert 0.0 < wound <= cap
 
 
+@pytest.mark.slow
 def test_a_screw_that_does_not_seat_in_max_turns_fails_and_relocks_on_the_nearest_tooth():
     r, plant, torque, _ = run([screw_step(max_turns=1)], scenario(seat_after_deg=720))
     g = r["goals"][0]
@@ -97,6 +100,7 @@ def test_a_screw_that_does_not_seat_in_max_turns_fails_and_relocks_on_the_neares
     assert r["q_deg_true"][15] % 36.0 == pytest.approx(0.0, abs=1e-6) or r["q_deg_true"][15] % 36.0 == pytest.approx(36.0)
 
 
+@pytest.mark.slow
 def test_loosening_a_seated_screw_backs_it_out_by_max_turns():
     def seated(plant):
         plant.screw_turned_rad[16] = math.pi + 0.4  # tightened before the run
@@ -117,6 +121,7 @@ def test_loosening_a_jammed_screw_is_stuck_and_fails_with_the_joint_known():
     assert_angles_equal(r["q_deg_estimated"], r["q_deg_true"])
 
 
+@pytest.mark.slow
 def test_worn_rear_teeth_lift_under_the_reaction_the_drive_stops_and_the_goal_fails():
     """The rear curled so joint 10's axis points back against the screw's (it carries ~2 τ); the
     controller's model says its teeth hold that, but they are worn to half (the plant knows, the

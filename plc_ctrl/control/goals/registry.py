@@ -52,10 +52,14 @@ def kinds() -> dict[str, GoalKind]:
         for m in sorted(pkgutil.iter_modules(importlib.import_module(package).__path__), key=lambda m: m.name):
             if not m.name.startswith("_"):
                 importlib.import_module(f"{package}.{m.name}")
-        ordered = sorted(KINDS.values(), key=lambda k: (k.rank, k.name))
-        KINDS.clear()
-        KINDS.update((k.name, k) for k in ordered)
+        _order()
     return KINDS
+
+
+def _order() -> None:
+    ordered = sorted(KINDS.values(), key=lambda k: (k.rank, k.name))
+    KINDS.clear()
+    KINDS.update((k.name, k) for k in ordered)
 
 
 def register(kind: GoalKind) -> GoalKind:
@@ -76,6 +80,8 @@ def register(kind: GoalKind) -> GoalKind:
         raise GoalKindError(f"goal kind {kind.name!r} is registered twice")
     KINDS[kind.name] = kind
     _BY_TYPE[kind.goal] = kind
+    if _loaded:  # a kind registered from outside the package, after the package's own
+        _order()
     return kind
 
 
