@@ -26,7 +26,7 @@ import re
 import stat
 import sys
 from pathlib import Path
-from typing import Any, Iterable, NoReturn
+from typing import Any, Callable, Iterable, NoReturn
 
 import yaml
 
@@ -138,12 +138,20 @@ def range_problem(v: float, lo: float | None = None, hi: float | None = None,
     bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
     bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
     if bad_lo or bad_hi:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        lo_s = "-inf" if lo is None else fmt(lo)
-        hi_s = "inf" if hi is None else fmt(hi)
-        return f"must be in {left}{lo_s}, {hi_s}{right}, got {fmt(v)}"
+        return f"must be {interval_words(lo, hi, lo_open, hi_open, fmt)}, got {fmt(v)}"
     return None
+
+
+def interval_words(lo: Any, hi: Any, lo_open: bool = False, hi_open: bool = False, show: Callable = str) -> str:
+    """"in [0, 10]", or, open on one side, "at least 0" / "greater than 0" / "at most 5" (a bound
+    of None is no bound: never written as inf, which no number here may be)."""
+    if lo is not None and hi is not None:
+        return f"in {'(' if lo_open else '['}{show(lo)}, {show(hi)}{')' if hi_open else ']'}"
+    if lo is not None:
+        return f"{'greater than' if lo_open else 'at least'} {show(lo)}"
+    if hi is not None:
+        return f"{'less than' if hi_open else 'at most'} {show(hi)}"
+    return "a number"
 
 
 def as_float(v: Any) -> float | None:
@@ -229,7 +237,7 @@ class Reader:
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(f"must be an integer, got {describe(v)}", key)
         if (lo is not None and v < lo) or (hi is not None and v > hi):
-            self.fail(f"must be in [{lo}, {hi}], got {format_int(v)}", key)
+            self.fail(f"must be {interval_words(lo, hi)}, got {format_int(v)}", key)
         return v
 
     def number(self, key: str, default: Any = _MISSING, lo: float | None = None, hi: float | None = None,

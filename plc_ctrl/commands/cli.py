@@ -13,6 +13,7 @@ import os
 import sys
 from pathlib import Path
 
+from plc_ctrl import __version__
 from plc_ctrl.commands import client
 
 
@@ -59,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     from plc_ctrl.commands import busload, diagram, experiments, model_cli, plans
 
     p = argparse.ArgumentParser(prog="plc", description="PLC robot tools: models, bus budget, task checks")
+    p.add_argument("--version", action="version", version=f"plc {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     model_cli.register(sub, load_chain)
     client.register(sub)

@@ -1,6 +1,12 @@
 """``plc status|submit|wait|stop|clear|estop|watch|set-estimate|locate --socket PATH``: a running
 plcd's API client (stdlib sockets; the protocol is in plc_ctrl/shell/api.py and docs/architecture.md).
 
+One-line motions, each a one-step task with the same dry run as a task file: ``plc move --joint J
+--q-deg A``, ``plc rotate --joint J --delta-deg D``, ``plc reach --target-mm X Y Z``, ``plc
+stiffness --tension-n T|PRESET [--groups G … | --joints J …]`` (the model's ``plc stiffness``
+takes ``--q-deg``; without it, and with a socket, this one), and ``plc submit -`` (a task on
+standard input).
+
 ``plc estop`` and ``plc stop`` go to plcd's control socket (a datagram socket the control process
 reads itself, beside the API socket: no number of API clients can keep them out), and to the API
 only where there is none. ``plc status`` asks the API and, when the API refuses or does not
@@ -257,21 +263,62 @@ def _show_status(args: argparse.Namespace, r: dict[str, Any]) -> int:
 
 
 def _read_task(path: str) -> Any:
-    from plc_ctrl.reader import load_yaml
-    from plc_ctrl.config import ConfigError
+    from plc_ctrl.reader import ConfigError, load_yaml, parse_yaml_bytes
 
     try:
+        if path == "-":
+            return parse_yaml_bytes(sys.stdin.buffer.read(), STDIN_NAME)
         return load_yaml(path)
     except ConfigError as e:
         raise ClientError(str(e), EXIT_USAGE) from None
 
 
 def _submit(conn: Connection, args: argparse.Namespace) -> int:
-    r = conn.call("submit", task=_read_task(args.task), source=args.task)
+    source = STDIN_NAME if args.task == "-" else args.task
+    return _queued(conn, args, conn.call("submit", task=_read_task(args.task), source=source))
+
+
+def _queued(conn: Connection, args: argparse.Namespace, r: dict[str, Any]) -> int:
     if not args.wait:
         _print(args, r, f"submission {r['submission']}: {len(r['goals'])} goals queued ({r['joint_moves']} joint moves)")
         return EXIT_OK
     return _wait_for(conn, args, r["submission"])
+
+
+def _one_line_step(kind: str, args: argparse.Namespace, **body: Any) -> dict[str, Any]:
+    if args.chain:
+        body = {"chain": args.chain, **body}
+    return {kind: body}
+
+
+def _submit_step(conn: Connection, args: argparse.Namespace, step: dict[str, Any]) -> int:
+    name = f"plc {args.command}"
+    return _queued(conn, args, conn.call("submit", steps=[step], name=name, source=name))
+
+
+def _move(conn: Connection, args: argparse.Namespace) -> int:
+    return _submit_step(conn, args, _one_line_step("move_joint", args, joint=args.joint, q_deg=args.q_deg))
+
+
+def _rotate(conn: Connection, args: argparse.Namespace) -> int:
+    return _submit_step(conn, args, _one_line_step("rotate_joint", args, joint=args.joint, delta_deg=args.delta_deg))
+
+
+def _reach(conn: Connection, args: argparse.Namespace) -> int:
+    body: dict[str, Any] = {"target_mm": list(args.target_mm)}
+    for key in ("tolerance_mm", "cost", "method"):
+        if getattr(args, key) is not None:
+            body[key] = getattr(args, key)
+    return _submit_step(conn, args, _one_line_step("reach", args, **body))
+
+
+def _stiffness(conn: Connection, args: argparse.Namespace) -> int:
+    body: dict[str, Any] = {"tension_n": args.tension_n}
+    if args.groups:
+        body["groups"] = args.groups
+    if args.joints:
+        body["joints"] = args.joints
+    return _submit_step(conn, args, _one_line_step("stiffness", args, **body))
 
 
 def _wait(conn: Connection, args: argparse.Namespace) -> int:
@@ -327,6 +374,27 @@ def _number(text: str, flag: str) -> float:
         raise ClientError(f"{flag}: must be numbers or ?, got {text!r}", EXIT_USAGE) from None
 
 
+def finite(text: str) -> float:
+    """An argparse type: a finite number (NaN and inf would not survive the trip as JSON)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if x != x or x in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return x
+
+
+def tension_or_preset(text: str) -> float | str:
+    """``--tension-n``: newtons, or a preset's name (``soft``, ``firm``, …, ``slack``, ``auto``)."""
+    try:
+        return finite(text)
+    except argparse.ArgumentTypeError:
+        if text.replace("_", "").isalnum() and not text[0].isdigit():
+            return text
+        raise
+
+
 def _watch(conn: Connection, args: argparse.Namespace) -> int:
     conn.sock.settimeout(None)
     conn.call("subscribe", events=not args.no_events, level=args.level, telemetry_hz=args.telemetry_hz)
@@ -341,15 +409,26 @@ def _watch(conn: Connection, args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-COMMANDS = ("status", "submit", "wait", "stop", "clear", "estop", "watch", "set-estimate")
+COMMANDS = ("status", "submit", "wait", "stop", "clear", "estop", "watch", "set-estimate", "move", "rotate", "reach")
+STDIN_NAME = "<stdin>"
+
+
+def _names_socket(argv: list[str]) -> bool:
+    return any(a == "--socket" or a.startswith("--socket=") for a in argv) or bool(os.environ.get(SOCKET_ENV))
 
 
 def wants_client(argv: list[str]) -> bool:
-    """A client command (``plc locate`` with ``--socket`` too): parsed without the heavy imports."""
+    """A client command: parsed without the heavy imports. ``plc locate`` and ``plc stiffness``
+    are the offline model with ``--config`` (and, for stiffness, ``--q-deg``), and a running
+    plcd's goal with a socket (``--socket`` or $PLCD_SOCKET)."""
     if not argv:
         return False
-    return argv[0] in COMMANDS or (argv[0] == "locate" and any(a == "--socket" or a.startswith("--socket=")
-                                                              for a in argv[1:]))
+    rest = argv[1:]
+    if argv[0] == "locate":
+        return "--config" not in rest and _names_socket(rest)
+    if argv[0] == "stiffness":
+        return "--q-deg" not in rest and "--config" not in rest and _names_socket(rest)
+    return argv[0] in COMMANDS
 
 
 def main(argv: list[str]) -> int:
@@ -358,6 +437,7 @@ def main(argv: list[str]) -> int:
     register(sub)
     lp = _add(sub, "locate", _locate, "a measured tool tip: a locate goal on a running plcd")
     _locate_arguments(lp)
+    _stiffness_arguments(_add(sub, "stiffness", _stiffness, "program tendon groups' stiffness on a running plcd"))
     args = p.parse_args(argv)
     return int(args.func(args) or 0)
 
@@ -366,35 +446,70 @@ def _add(sub: Any, name: str, func: Any, help: str) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help)
     p.add_argument("--socket", help=f"plcd's API socket (default ${SOCKET_ENV})")
     p.add_argument("--timeout-s", type=float, default=10.0, help="how long to wait for plcd's answer")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print plcd's reply as JSON")
     p.set_defaults(func=_run, client_func=func)
     return p
 
 
 def _locate_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--chain")
-    p.add_argument("--tip-mm", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"))
-    p.add_argument("--tolerance-mm", type=float, default=1.0)
-    p.add_argument("--wait", action="store_true")
+    p.add_argument("--tip-mm", type=finite, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="the measured tool tip in the robot frame (mm)")
+    p.add_argument("--tolerance-mm", type=finite, default=1.0, help="how far from the tip a configuration may put it")
+    _chain_and_wait(p)
+
+
+def _chain_and_wait(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--chain", help="which chain (needed where the robot has several)")
+    p.add_argument("--wait", action="store_true", help="return when the goal ends: exit 0 if it succeeded")
+
+
+def _stiffness_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tension-n", type=tension_or_preset, required=True, metavar="N|PRESET",
+                   help="the groups' tension in N, or a preset of the config (or slack, auto)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--groups", nargs="+", metavar="GROUP", help="these tendon groups (default: every group of the chain)")
+    which.add_argument("--joints", nargs="+", type=int, metavar="J", help="the groups of these joints (1-based)")
+    _chain_and_wait(p)
+
+
+def _motion_commands(add: Any) -> None:
+    p = add("move", _move, "one joint to an absolute tooth angle on a running plcd (a move_joint step)")
+    p.add_argument("--joint", type=int, required=True, metavar="J", help="the joint (1-based)")
+    p.add_argument("--q-deg", type=finite, required=True, metavar="DEG", help="its angle, a multiple of a tooth (36°)")
+    _chain_and_wait(p)
+    p = add("rotate", _rotate, "turn one joint by whole teeth on a running plcd (a rotate_joint step; runs on an uncertain joint)")
+    p.add_argument("--joint", type=int, required=True, metavar="J", help="the joint (1-based)")
+    p.add_argument("--delta-deg", type=finite, required=True, metavar="DEG", help="by how much, a multiple of a tooth (36°)")
+    _chain_and_wait(p)
+    p = add("reach", _reach, "bring the tool tip near a point on a running plcd (a reach step, IK in the dry run)")
+    p.add_argument("--target-mm", type=finite, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="the target in the robot frame (mm)")
+    p.add_argument("--tolerance-mm", type=finite, help="how near is near enough (default: the model's rule)")
+    p.add_argument("--cost", choices=("reference", "moves", "stiffness"), help="which configuration of the near ones")
+    p.add_argument("--method", help="IK method (auto, kdtree, mitm, …: as in the task file)")
+    _chain_and_wait(p)
 
 
 def register(sub: Any) -> None:
     def add(name: str, func: Any, help: str) -> argparse.ArgumentParser:
         return _add(sub, name, func, help)
 
+    _motion_commands(add)
+
     add("status", _status, "a running plcd's state, estimate, goals, nodes and loop timing")
     p = add("submit", _submit, "queue a task file's steps on a running plcd (dry-run there first)")
-    p.add_argument("task")
+    p.add_argument("task", help="the task file, or - to read the task from standard input")
     p.add_argument("--wait", action="store_true", help="return when its goals end: exit 0 if all succeeded")
     p = add("wait", _wait, "wait for a submission's goals to end")
-    p.add_argument("submission", type=int)
+    p.add_argument("submission", type=int, help="the number plc submit printed")
     add("stop", _simple("stop"), "stop plcd cleanly (as SIGTERM: the move in progress ends on a tooth)")
     add("clear", _simple("clear"), "clear the fault plcd holds (as SIGUSR1)")
     add("estop", _simple("estop"), "e-stop: every node holds at once; plcd latches FAULT")
     p = add("watch", _watch, "stream plcd's events (and telemetry) until interrupted")
-    p.add_argument("--telemetry-hz", type=float, default=0.0)
-    p.add_argument("--level", default="info", choices=["debug", "info", "warning", "error"])
-    p.add_argument("--no-events", action="store_true")
+    p.add_argument("--telemetry-hz", type=finite, default=0.0, help="telemetry lines a second (0: none)")
+    p.add_argument("--level", default="info", choices=["debug", "info", "warning", "error"],
+                   help="the least level of the events shown")
+    p.add_argument("--no-events", action="store_true", help="telemetry only")
     p = add("set-estimate", _set_estimate, "someone looked: the joints' angles (? leaves one as it is)")
     p.add_argument("--chain")
     p.add_argument("--q-deg", nargs="+", required=True, metavar="DEG|?")
@@ -408,16 +523,17 @@ def extend_locate(p: argparse.ArgumentParser) -> None:
         if action.dest == "config":
             action.required = False
     p.add_argument("--socket", help="a running plcd's API socket: queue a locate goal there")
-    p.add_argument("--timeout-s", type=float, default=10.0)
+    p.add_argument("--timeout-s", type=float, default=10.0, help="with --socket: how long to wait for plcd's answer")
     p.add_argument("--wait", action="store_true", help="with --socket: return when the goal ends")
     offline = p.get_default("func")
 
     def run(args: argparse.Namespace) -> int:
-        if args.socket:
+        if args.socket or (not args.config and os.environ.get(SOCKET_ENV)):
             args.client_func = _locate
             return _run(args)
         if not args.config:
-            print("plc locate: give --config (the model, off line) or --socket (a running plcd)", file=sys.stderr)
+            print(f"plc locate: give --config (the model, off line) or --socket (a running plcd; or set {SOCKET_ENV})",
+                  file=sys.stderr)
             return EXIT_USAGE
         return offline(args)
 

@@ -55,11 +55,11 @@ def test_dumps_leaves_finite_data_alone():
 
 
 @pytest.mark.parametrize("args, error", [
-    (["--duration-s", "0"], "plcd: --duration-s: must be in (0, inf], got 0"),
-    (["--duration-s", "-1"], "plcd: --duration-s: must be in (0, inf], got -1"),
+    (["--duration-s", "0"], "plcd: --duration-s: must be greater than 0, got 0"),
+    (["--duration-s", "-1"], "plcd: --duration-s: must be greater than 0, got -1"),
     (["--duration-s", "nan"], "plcd: --duration-s: must be finite, got nan"),
     (["--max-sim-s", "inf"], "plcd: --max-sim-s: must be finite, got inf"),
-    (["--max-sim-s", "-5"], "plcd: --max-sim-s: must be in (0, inf], got -5"),
+    (["--max-sim-s", "-5"], "plcd: --max-sim-s: must be greater than 0, got -5"),
 ])
 def test_plcd_refuses_bad_durations(capsys, args, error):
     assert daemon.main(["--config", ARM, "--sim", *args]) == 2

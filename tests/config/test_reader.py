@@ -204,7 +204,7 @@ def test_describe():
 def test_argument_problem():
     assert argument_problem("--x", None, lo=0) is None
     assert argument_problem("--x", 1.0, lo=0, lo_open=True) is None
-    assert argument_problem("--x", 0.0, lo=0, lo_open=True) == "--x: must be in (0, inf], got 0"
+    assert argument_problem("--x", 0.0, lo=0, lo_open=True) == "--x: must be greater than 0, got 0"
     assert argument_problem("--x", math.nan) == "--x: must be finite, got nan"
 
 
