@@ -95,7 +95,8 @@ def test_a_dry_run_past_its_limit_is_stopped_and_costly_ones_never_touch_the_tic
         ok = api.result("submit", steps=[{"move_joint": {"joint": 2, "q_deg": 36}}])  # a fresh worker
         assert api.result("wait", submission=ok["submission"])["ok"]
         healthy(api)
-        long = _many_reaches(tmp_path, 1001)
+        long = tmp_path / "waits.yaml"  # (cheap steps: reading them fits the 0.3 s on a loaded machine)
+        long.write_text("name: waits\nsteps:\n" + "  - wait: {seconds: 0}\n" * 1001)
         r = api.ask("submit", path=str(long))
         assert r["error"] == f"{long}: steps: at most 1000 steps in a task, got 1001: split it into several"
     finally:
