@@ -11,8 +11,10 @@ samples in a row are needed for anything (one sample is a spike):
 - ``ring_tipping`` (rise beyond ``safety.tipping_deadband_n``): the group does not count as
   locked for another joint's move until it relaxes; if a joint of its chain is free meanwhile,
   that is a fault (two joints free, the shaft could turn the wrong one);
-- ``teeth_may_have_skipped`` (lift ≥ the tooth height: the teeth let go, the joint can have
-  turned): those joints become uncertain, moving or idle;
+- ``teeth_may_have_skipped`` (lift within its estimate's error of the tooth height, or beyond:
+  the teeth may have let go, the joint can have turned): those joints become uncertain, moving
+  or idle. The error is the load cell's tolerance (``tendons.tension_tolerance_n``) through
+  ``2 / k_t``, plus ``LIFT_MODEL_ERROR`` of the tooth height;
 - a locked group below its engage tension has lost its tendon (snapped?); one above its maximum
   is a fault.
 
@@ -29,9 +31,18 @@ from plc_ctrl.config import ChainConfig, TendonGroupConfig
 from plc_ctrl.model.stiffness import loosening_rotational_stiffness_nmm_per_rad, ring_lift_mm
 
 from .lever import chain_geometry
+from .tendons import TendonDriver, tension_tolerance_n
 
 if TYPE_CHECKING:
     from .robot import Robot
+
+
+# The lift model's own error at the tooth height, as a fraction of it: k_t is assumed (the paper
+# gives no value), the fulcrum is a point on the ring's edge, the two legs equal, friction along
+# the tendon's path keeps part of a distal rise from the load cell, and a climbing lift is read up
+# to a status sample late. 5 % is a stated choice, not a measurement: a ring read at 95 % of its
+# tooth height once turned 1.4° off its tooth unseen (an adversarial run).
+LIFT_MODEL_ERROR = 0.05
 
 
 def tension_rise_n(g: TendonGroupConfig, tension_n: float, position_mm: float) -> float:
@@ -46,7 +57,8 @@ class _Watch:
     rising: int = 0  # consecutive samples with the rise beyond the deadband
     falling: int = 0  # consecutive samples with the tension that far below what the position explains
     settled: int = 0  # consecutive samples back within half the deadband
-    skip: int = 0  # consecutive samples with a lift of a tooth height or more
+    skip: int = 0  # consecutive samples with a lift within its error of a tooth height, or more
+    beyond: bool = False  # the last sample's lift is the tooth height or more
     tipping: bool = False
     skipped: bool = False  # teeth_may_have_skipped said for this episode
     rise_n: float = 0.0
@@ -63,7 +75,21 @@ class _Consts:
     chain: ChainConfig
     leg_stiffness_n_per_mm: float  # one tendon leg: lift = 2 rise / k_t
     tooth_height_mm: float
+    skip_lift_mm: float  # the tooth height less the lift model's own error (the load cell's comes on top)
     tracking_tolerance_mm: float
+
+
+def _may_have_skipped(w: _Watch) -> bool:
+    """Two samples within the estimate's error of the tooth height, or one at it or past it: a
+    run may end, or the ring reseat a tooth away, before a second sample comes (a spike then costs
+    a joint its certainty, never its truth)."""
+    return w.skip >= 2 or (w.skip >= 1 and w.beyond)
+
+
+def _skip_from_mm(k: _Consts, driver: TendonDriver) -> float:
+    """The lift from which the teeth may have let go: the tooth height less the estimate's error
+    (the model's, and the load cell's tolerance through lift = 2 rise / k_t)."""
+    return k.skip_lift_mm - 2.0 * tension_tolerance_n(driver) / k.leg_stiffness_n_per_mm
 
 
 class TendonWatch:
@@ -76,10 +102,11 @@ class TendonWatch:
         for c in cfg.chains:
             geometry = chain_geometry(c)
             for g in c.groups:
+                tooth_mm = min(c.units[j - 1].tooth_height_mm for j in g.joints)
                 # how far a position-controlled actuator may be from its command: the configured
                 # tolerance plus how far the command moves while a status sample travels
-                self._k[g.name] = _Consts(c, geometry.tendon_stiffness_n_per_mm,
-                                          min(c.units[j - 1].tooth_height_mm for j in g.joints),
+                self._k[g.name] = _Consts(c, geometry.tendon_stiffness_n_per_mm, tooth_mm,
+                                          tooth_mm * (1.0 - LIFT_MODEL_ERROR),
                                           cfg.safety.tendon_tracking_tolerance_mm + g.max_speed_mm_s * lag_s)
         self._band_n = cfg.safety.tipping_deadband_n
         self.verified: set[str] = set()  # groups this controller has seen locked (committed, or found so)
@@ -101,7 +128,9 @@ class TendonWatch:
         w.falling = w.falling + 1 if w.rise_n < -self._band_n else 0
         w.settled = w.settled + 1 if w.rise_n <= self._band_n / 2 else 0
         lift = 2.0 * w.rise_n / k.leg_stiffness_n_per_mm  # model.stiffness.ring_lift_mm, on a float
-        w.skip = w.skip + 1 if lift >= k.tooth_height_mm else 0
+        skip_from = _skip_from_mm(k, drv)
+        w.skip = w.skip + 1 if lift >= skip_from else 0
+        w.beyond = lift >= k.tooth_height_mm
 
     def tracking_tolerance_mm(self, g: TendonGroupConfig) -> float:
         return self._k[g.name].tracking_tolerance_mm
@@ -111,6 +140,12 @@ class TendonWatch:
 
     def tooth_height_mm(self, g: TendonGroupConfig) -> float:
         return self._k[g.name].tooth_height_mm
+
+    def lift_error_mm(self, g: TendonGroupConfig) -> float:
+        """How far the lift estimate may be off at the tooth height: the load cell's tolerance
+        through 2 / k_t, and the model's own error."""
+        k = self._k[g.name]
+        return k.tooth_height_mm - _skip_from_mm(k, self.robot.tendons[g.name])
 
     def restart(self, g: TendonGroupConfig) -> None:
         """The group was released or re-locked: a tipping episode ends with it (and its tare)."""
@@ -159,7 +194,7 @@ class TendonWatch:
         uncertain)."""
         robot = self.robot
         for c, g, w in self._groups:
-            news = ((w.rising >= 2 and not w.tipping) or (w.skip >= 2 and not w.skipped)
+            news = ((w.rising >= 2 and not w.tipping) or (_may_have_skipped(w) and not w.skipped)
                     or (w.tipping and w.settled >= 2) or w.low >= 2 or w.falling >= 2)
             if not news or not self._held(c, g):  # the common case: a few comparisons
                 continue
@@ -174,11 +209,11 @@ class TendonWatch:
                 robot.stats["overloads"] += 1
                 robot.event("ring_tipping", level="warning", chain=c.name, group=g.name, joints=list(g.joints),
                           tension_n=round(w.tension_n, 2), **self.estimate(c, g))
-            if w.skip >= 2 and not w.skipped:
+            if _may_have_skipped(w) and not w.skipped:
                 w.skipped = True
-                est = self.estimate(c, g)
-                reason = (f"teeth may have skipped: ring lift up to {est['lift_mm']:g} mm ≥ tooth height "
-                          f"{est['tooth_height_mm']:g} mm (opening moment ~{est['moment_nmm']:g} N·mm)")
+                est = dict(self.estimate(c, g), lift_error_mm=round(self.lift_error_mm(g), 3))
+                reason = (f"teeth may have skipped: {_lift_against_tooth(est)} "
+                          f"(opening moment ~{est['moment_nmm']:g} N·mm)")
                 robot.event("teeth_may_have_skipped", level="warning", chain=c.name, group=g.name,
                           joints=list(g.joints), **est)
                 robot.doubt(c.name, g.joints, reason, now_s)
@@ -221,3 +256,12 @@ class TendonWatch:
                           f"free (tension {w.tension_n:.1f} N, {w.rise_n:.1f} N more than its position explains)")
                 return False
         return True
+
+
+def _lift_against_tooth(est: dict) -> str:
+    """The lift said against the tooth height: beyond it, or within the estimate's error of it."""
+    lift, tooth = est["lift_mm"], est["tooth_height_mm"]
+    if lift >= tooth:
+        return f"ring lift up to {lift:g} mm ≥ tooth height {tooth:g} mm"
+    return (f"ring lift up to {lift:g} mm, within its estimate's error ({est['lift_error_mm']:g} mm) "
+            f"of the tooth height {tooth:g} mm")

@@ -29,6 +29,13 @@ class InvariantChecker:
         self._groups = {g.node_id: g for g in cfg.groups}
         self._last_shaft: dict[int, float] = {}
         self._last_free_s: dict[str, float] = {}
+        self._free_since_s: dict[tuple[str, int], float] = {}  # when each joint the plant has free came free
+        self.opened_by_load = 0  # shaft setpoints sent before the host could see a load open a held ring
+
+    def _opened_just_now(self, chain: str, joints: list[int], now_s: float, latency_s: float) -> bool:
+        """Every free joint but the longest-free one came free within the host's latency."""
+        since = sorted(self._free_since_s[(chain, j)] for j in joints)
+        return all(now_s - t <= latency_s + 1e-9 for t in since[1:])
 
     def __call__(self, session: Any, now_s: float, frames_out) -> None:
         self.ticks += 1
@@ -41,6 +48,11 @@ class InvariantChecker:
         for name, joints in free.items():
             if joints:
                 self._last_free_s[name] = now_s
+        self._free_since_s = {(name, j): self._free_since_s.get((name, j), now_s)
+                              for name, joints in free.items() for j in joints}
+        # how soon the host can see a ring open: two status samples of its tendon, and the ticks
+        # they take to arrive and act on
+        latency_s = 2.0 / self.cfg.bus.status_rate_hz + 3.0 * self.cfg.period_s
         shafts = {c.shaft.node_id: c for c in self.cfg.chains}
         c = session.controller
         for f in frames_out:
@@ -59,9 +71,11 @@ class InvariantChecker:
             if not free[chain.name] and c.robot.locking.seating(chain.name):
                 # a ring being seated drops into its gap between two status samples: the host stops
                 # the (slowed) shaft once it sees it, within the detection latency
-                latency_s = 2.0 / self.cfg.bus.status_rate_hz + 3.0 * self.cfg.period_s
                 assert now_s - self._last_free_s.get(chain.name, -1.0) <= latency_s + 1e-9, (
                     f"t={now_s}: chain {chain.name} seat turn went on long after its ring meshed")
+                continue
+            if len(free[chain.name]) > 1 and self._opened_just_now(chain.name, free[chain.name], now_s, latency_s):
+                self.opened_by_load += 1  # a load opened a held ring: the host holds once it can see it
                 continue
             assert len(free[chain.name]) == 1, f"t={now_s}: chain {chain.name} shaft commanded with free {free[chain.name]}"
             assert not chain.group_of_joint(free[chain.name][0]).is_multi_joint

@@ -152,7 +152,9 @@ def test_a_run_whose_needed_joint_ends_uncertain_exits_1(capsys, tmp_path):
                       "--scenario", str(scen), "--json"])
     r = json.loads(capsys.readouterr().out)
     assert r["goals_done"] == 1 and r["state"] == "STOPPED" and r["goals_failed"] == 0
-    assert r["uncertain_joints"] == [2, 3] and r["needed_uncertain"] == {"arm": [2, 3]}
+    # joints 2 and 3 lifted past their teeth (1.13, 1.11 mm); joint 1 to 0.89 mm, within its
+    # estimate's error of the tooth height: doubted too (it held, but nothing can tell)
+    assert r["uncertain_joints"] == [1, 2, 3] and r["needed_uncertain"] == {"arm": [1, 2, 3]}
     assert rc == 1
 
 
