@@ -348,9 +348,28 @@ def _simple(op: str):
     return run
 
 
+def _set_estimate_checked(args: argparse.Namespace) -> int:
+    """``plc set-estimate``: its angles read before plcd is asked (a bad one is said without plcd)."""
+    try:
+        args.q_deg = [None if x == "?" else _number(x, "--q-deg") for x in args.q_deg]
+    except ClientError as e:
+        return _fail(args, e)
+    return _run(args)
+
+
 def _set_estimate(conn: Connection, args: argparse.Namespace) -> int:
-    q = [None if x == "?" else _number(x, "--q-deg") for x in args.q_deg]
-    return _one_step(conn, args, "set_estimate", q_deg=q)
+    q = args.q_deg  # read by _set_estimate_checked
+    fields: dict[str, Any] = {"q_deg": q, "override": True} if args.override else {"q_deg": q}
+    try:
+        return _one_step(conn, args, "set_estimate", **fields)
+    except ClientError as e:
+        raise ClientError(_in_cli_words(str(e)), e.code) from None
+
+
+def _in_cli_words(error: str) -> str:
+    """plcd's set_estimate error as this command takes its angles: ``?`` where the step says null."""
+    return (error.replace("(null leaves one as it is)", "(? leaves one as it is)")
+            .replace("(every angle is null)", "(every angle is ?)"))
 
 
 def _locate(conn: Connection, args: argparse.Namespace) -> int:
@@ -368,10 +387,11 @@ def _one_step(conn: Connection, args: argparse.Namespace, op: str, **fields: Any
 
 
 def _number(text: str, flag: str) -> float:
+    """A finite number: NaN and inf are not JSON (plcd would refuse the line, not the angle)."""
     try:
-        return float(text)
-    except ValueError:
-        raise ClientError(f"{flag}: must be numbers or ?, got {text!r}", EXIT_USAGE) from None
+        return finite(text)
+    except argparse.ArgumentTypeError:
+        raise ClientError(f"{flag}: must be finite numbers or ?, got {text!r}", EXIT_USAGE) from None
 
 
 def finite(text: str) -> float:
@@ -511,9 +531,12 @@ def register(sub: Any) -> None:
                    help="the least level of the events shown")
     p.add_argument("--no-events", action="store_true", help="telemetry only")
     p = add("set-estimate", _set_estimate, "someone looked: the joints' angles (? leaves one as it is)")
-    p.add_argument("--chain")
-    p.add_argument("--q-deg", nargs="+", required=True, metavar="DEG|?")
-    p.add_argument("--wait", action="store_true")
+    p.add_argument("--q-deg", nargs="+", required=True, metavar="DEG|?",
+                   help="one angle a joint, a multiple of a tooth (36°), or ? to leave that joint as it is")
+    p.add_argument("--override", action="store_true",
+                   help="replace the angle of a joint known at another (refused without; a warning event says so)")
+    _chain_and_wait(p)
+    p.set_defaults(func=_set_estimate_checked)
 
 
 def extend_locate(p: argparse.ArgumentParser) -> None:

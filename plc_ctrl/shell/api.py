@@ -520,7 +520,7 @@ class ApiServer:
         return await self._submit(data, where, None if path is None else str(path))
 
     async def _op_set_estimate(self, client: _Client, r: Reader) -> dict[str, Any]:
-        return await self._one_step("set_estimate", r, ("chain", "q_deg"))
+        return await self._one_step("set_estimate", r, ("chain", "q_deg", "override"))
 
     async def _op_locate(self, client: _Client, r: Reader) -> dict[str, Any]:
         return await self._one_step("locate", r, ("chain", "tip_mm", "tolerance_mm"))

@@ -474,3 +474,35 @@ def test_client_without_a_daemon_says_so(tmp_path, capsys):
     assert client.main(["status", "--socket", str(tmp_path / "none.sock")]) == 1
     assert capsys.readouterr().err.startswith(f"plc status: cannot reach plcd at {tmp_path}/none.sock: ")
     assert client.main(["status"]) == 2 if "PLCD_SOCKET" not in os.environ else True
+
+
+@pytest.mark.slow
+def test_set_estimate_of_a_known_joint_that_disagrees_is_refused_unless_overridden(plcd, capsys):
+    api = plcd.api()
+    plcd.wait_state(api, "IDLE")
+    refused = api.ask("set_estimate", q_deg=[None, 36, None, None, None])
+    assert refused["ok"] is False and refused["code"] == "bad_request"
+    assert refused["error"] == ("request: steps[0].set_estimate: chain 'arm' joint 2 is known at 0°, not 36°: "
+                                "say override: true (plc set-estimate --override) to replace it")
+    bad = api.ask("set_estimate", q_deg=[None, 36, None, None, None], override="yes")
+    assert bad["error"] == "request: steps[0].set_estimate.override: must be true or false, got string 'yes'"
+    n = api.result("set_estimate", q_deg=[0, 36, None, None, None], override=True)["submission"]
+    assert api.result("wait", submission=n)["ok"]
+    assert api.result("status")["q_deg_estimated"] == [0.0, 36.0, 0.0, 0.0, 0.0]
+    log = plcd.state_dir / "events.jsonl"
+    said = until(lambda: [e for e in map(json.loads, log.read_text().splitlines()) if e["event"] == "estimate_overridden"]
+                 if log.exists() else None)
+    assert [(e["level"], e["chain"], e["joint"], e["known_deg"], e["set_deg"]) for e in said] == [
+        ("warning", "arm", 2, 0.0, 36.0)]  # joint 1, the same angle, is not said
+    # the plc client: the refusal, the flag, and its own words for a joint left as it is
+    sock = str(plcd.sock)
+    assert client.main(["set-estimate", "--socket", sock, "--q-deg", "?", "72", "?", "?", "?"]) == 2
+    assert "chain 'arm' joint 2 is known at 36°, not 72°: say override: true" in capsys.readouterr().err
+    assert client.main(["set-estimate", "--socket", sock, "--q-deg", "?", "72", "?", "?", "?", "--override", "--wait"]) == 0
+    assert api.result("status")["q_deg_estimated"] == [0.0, 72.0, 0.0, 0.0, 0.0]
+    capsys.readouterr()
+    assert client.main(["set-estimate", "--socket", sock, "--q-deg", "0", "?"]) == 2
+    assert capsys.readouterr().err == ("plc set-estimate: request: steps[0].set_estimate.q_deg: chain 'arm' has 5 "
+                                       "joints, got 2 angles (? leaves one as it is)\n")
+    assert client.main(["set-estimate", "--socket", sock, "--q-deg", "?", "?", "?", "?", "?"]) == 2
+    assert capsys.readouterr().err.endswith("names no joint (every angle is ?)\n")
