@@ -1,6 +1,6 @@
 """Regenerate the pictures of the shipped tasks and robots in docs/img/.
 
-    .venv/bin/python tools/gen_pictures.py [OUTDIR]
+    .venv/bin/python tools/gen_pictures.py [OUTDIR]     # OUTDIR: docs/img by default; --help
 
 Per task config/tasks/<robot>_*.yaml: <task>.png (every configuration of its plan, the last bold)
 and, when the plan moves, <task>.gif (animated through them) — what
@@ -10,6 +10,7 @@ at its initial angles (``plc fk --plot``). Prints one JSON line per file (path, 
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -22,6 +23,8 @@ from plc_ctrl.commands import pictures  # noqa: E402
 from plc_ctrl.config import load_config  # noqa: E402
 from plc_ctrl.commands.plans import build_plan  # noqa: E402
 from plc_ctrl.control.tasks import load_task  # noqa: E402
+
+DEFAULT_OUTDIR = ROOT / "docs" / "img"
 
 # a task file's name starts with the robot it is written for
 ROBOT_OF_PREFIX = {"arm": "five_unit_arm", "gripper": "gripper", "pipe": "pipe_robot"}
@@ -62,9 +65,25 @@ def robot_picture(config: Path, outdir: Path) -> dict:
                  outdir / f"robot_{cfg.name}.png")
 
 
-def main(argv: list[str]) -> int:
-    outdir = Path(argv[0]) if argv else ROOT / "docs" / "img"
-    outdir.mkdir(parents=True, exist_ok=True)
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="tools/gen_pictures.py",
+        description="Regenerate the pictures of the shipped tasks and robots: per task config/tasks/<robot>_*.yaml "
+                    "<task>.png (and <task>.gif when its plan moves), per robot config robot_<name>.png. Prints one "
+                    "JSON line per file (path, bytes, seconds).")
+    ap.add_argument("outdir", nargs="?", type=Path, default=DEFAULT_OUTDIR, metavar="OUTDIR",
+                    help=f"directory to write the pictures into, made if missing (default: "
+                         f"{DEFAULT_OUTDIR.relative_to(ROOT)} of the checkout)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    outdir = parser().parse_args(argv).outdir
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"gen_pictures: {outdir}: cannot make the directory: {e.strerror or e}", file=sys.stderr)
+        return 2
     written = [robot_picture(ROOT / "config" / f"{name}.yaml", outdir) for name in sorted(set(ROBOT_OF_PREFIX.values()))]
     for task in sorted((ROOT / "config" / "tasks").glob("*.yaml")):
         written += task_pictures(task, outdir)
@@ -75,7 +94,7 @@ def main(argv: list[str]) -> int:
 
 if __name__ == "__main__":
     try:
-        sys.exit(main(sys.argv[1:]))
+        sys.exit(main())
     except (pictures.PictureError, pictures.MatplotlibMissing, ValueError) as e:
         print(f"gen_pictures: {e}", file=sys.stderr)
         sys.exit(1)

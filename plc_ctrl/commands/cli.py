@@ -18,42 +18,12 @@ from plc_ctrl.commands import client
 
 
 def load_chain(config_path: str, chain: str | None):
-    """config file + optional chain name → plc_ctrl.model.ChainGeometry (ConfigError if bad)."""
+    """config file + optional chain name → plc_ctrl.model.ChainGeometry (ConfigError if bad).
+    Without the bus budget: the model commands never touch the bus, and a geometry study may try
+    a control rate the bus could not carry (plcd, plan and check-task still refuse it)."""
     from plc_ctrl.config import load_config
 
-    return load_config(config_path).chain(chain).geometry()
-
-
-def _cmd_check_task(args: argparse.Namespace) -> int:
-    from plc_ctrl.config import ConfigError, load_config
-    from plc_ctrl.io.journal import JournalError
-    from plc_ctrl.shell.session import starting_estimate
-    from plc_ctrl.control.tasks import load_task
-
-    try:
-        cfg = load_config(args.config)
-        start, _ = starting_estimate(cfg, args.state_dir)  # from the journal, as plcd --state-dir would
-        task = load_task(args.task, cfg, start)
-    except (ConfigError, JournalError) as e:
-        print(f"plc: {e}", file=sys.stderr)
-        return 2
-    out = {"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True,
-           "plan": [p.as_dict() for p in task.plan]}
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(f"{args.task}: ok: {len(task.goals)} steps, {task.joint_moves} joint moves")
-    for p in task.plan:
-        line = f"  {p.where} {p.kind}"
-        if p.moves:
-            line += ": " + ", ".join(f"joint {j} {d:+d} teeth" for j, d in p.moves)
-        if p.tension_n:
-            line += ": " + ", ".join(f"{g} → {t if isinstance(t, str) else f'{t:g} N'} ({p.duration_s[g]:.2f} s)"
-                                     for g, t in p.tension_n.items())
-        if p.uncertain_after:
-            line += f"; uncertain after: joints {list(p.uncertain_after)}"
-        print(line)
-    return 0
+    return load_config(config_path, check_budget=False).chain(chain).geometry()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,19 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
     experiments.register(sub)
     diagram.register(sub)
     plans.register(sub)  # plc plan
-    ct = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
-    ct.add_argument("--config", required=True)
-    ct.add_argument("task")
-    ct.add_argument("--state-dir", type=Path, help="dry-run from this plcd state directory's journal (its doubts too)")
-    ct.add_argument("--json", action="store_true")
-    ct.set_defaults(func=_cmd_check_task)
+    plans.register_check_task(sub)  # plc check-task
     d = sub.add_parser("dbc", help="the DBC with every node's frames of a robot (for cantools decode of a recording)")
-    d.add_argument("--config", required=True)
+    d.add_argument("--config", required=True, help="the robot config (YAML)")
     d.add_argument("--out", metavar="FILE", help="write it here (default: standard output)")
     d.set_defaults(func=_cmd_dbc)
     r = sub.add_parser("replay", help="rerun a plcd --record directory through a fresh controller; the first tick that differs")
-    r.add_argument("dir", type=Path)
-    r.add_argument("--json", action="store_true")
+    r.add_argument("dir", type=Path, help="the recording's directory (plcd --record DIR)")
+    r.add_argument("--json", action="store_true", help="print the comparison as JSON")
     r.set_defaults(func=_cmd_replay)
     sub.add_parser("sim-robot", add_help=False,
                    help="the simulated robot alone, in real time on a plc_unix bus (plc sim-robot --help)")
@@ -135,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as e:
-        print(f"plc: {e}", file=sys.stderr)
+        print(f"plc {args.command}: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `plc … | head`: the reader left; say nothing more, and no traceback at exit
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -102,24 +102,34 @@ def render_doc(text: str) -> str:
 def register(sub: Any) -> None:
     p = sub.add_parser("diagram", help="draw the robot and joint state machines (mermaid, dot, svg, png)")
     p.add_argument("--config", help="robot config: names the robot and its joints in the titles")
-    p.add_argument("--format", default="mermaid", choices=FORMATS)
-    p.add_argument("--machine", default="both", choices=("both",) + MACHINES)
+    p.add_argument("--format", default="mermaid", choices=FORMATS,
+                   help="mermaid text (default; needs nothing), dot source (the graphviz package), "
+                        "or svg / png (also Graphviz's dot program; need --out)")
+    p.add_argument("--machine", default="both", choices=("both",) + MACHINES,
+                   help="the robot's machine, the joints' machine, or both (default)")
     p.add_argument("--out", type=Path, help="write here instead of stdout (svg and png need it)")
     p.set_defaults(func=_cmd)
 
 
-def _cmd(args: argparse.Namespace) -> int:
-    from plc_ctrl.config import load_config
+PREFIX = "plc diagram"  # every error line: "plc diagram: <what>: <why>"
 
-    cfg = load_config(args.config) if args.config else None
-    machines = list(MACHINES) if args.machine == "both" else [args.machine]
+
+def _cmd(args: argparse.Namespace) -> int:
+    from plc_ctrl.config import ConfigError, load_config
+
     if args.format in ("svg", "png") and args.out is None:
-        print(f"plc: diagram: --format {args.format} needs --out FILE", file=sys.stderr)
+        print(f"{PREFIX}: --format {args.format} needs --out FILE", file=sys.stderr)
         return 2
+    try:
+        cfg = load_config(args.config, check_budget=False) if args.config else None  # names only
+    except ConfigError as e:
+        print(f"{PREFIX}: {e}", file=sys.stderr)
+        return 2
+    machines = list(MACHINES) if args.machine == "both" else [args.machine]
     try:
         out = render(machines, args.format, cfg)
     except DiagramError as e:
-        print(f"plc: diagram: {e}", file=sys.stderr)
+        print(f"{PREFIX}: {e}", file=sys.stderr)
         return 1
     if args.out is None:
         sys.stdout.write(out if isinstance(out, str) else out.decode())
@@ -130,6 +140,6 @@ def _cmd(args: argparse.Namespace) -> int:
         else:
             args.out.write_text(out)
     except OSError as e:
-        print(f"plc: diagram: cannot write {args.out}: {e.strerror or e}", file=sys.stderr)
+        print(f"{PREFIX}: --out {args.out}: cannot write: {e.strerror or e}", file=sys.stderr)
         return 2
     return 0

@@ -25,16 +25,21 @@ def register(subparsers) -> None:
     exp = p.add_subparsers(dest="experiment", required=True)
     b = exp.add_parser("bench-push", help="one unit pushed 0 → 8 mm and back (force–deformation)")
     b.add_argument("--config", default=DEFAULT_BENCH_CONFIG, help=f"robot config (default {DEFAULT_BENCH_CONFIG})")
-    b.add_argument("--chain")
+    b.add_argument("--chain", help="which chain (needed where the config has several)")
     b.add_argument("--tension-n", type=float, nargs="+", default=None,
                    help="tendon tension(s), N (default: the paper's 0 30 40 50)")
     b.add_argument("--height-mm", type=float, help="push height above the fulcrum (default: the unit's fulcrum_height_mm)")
-    b.add_argument("--max-deflection-mm", type=float, default=8.0)
-    b.add_argument("--joint-friction-nmm", type=float, default=DEFAULT_JOINT_FRICTION_NMM)
+    b.add_argument("--max-deflection-mm", type=float, default=8.0,
+                   help=f"how far the unit is pushed before coming back, mm (default 8, at most {MAX_PUSH_MM:g})")
+    b.add_argument("--joint-friction-nmm", type=float, default=DEFAULT_JOINT_FRICTION_NMM,
+                   help=f"the joint's friction torque, N·mm (default {DEFAULT_JOINT_FRICTION_NMM:g})")
     b.add_argument("--curve-points", type=int, default=200, help="points of the curve in the JSON (0: all)")
     b.add_argument("--plot", metavar="FILE.png", help="draw the force–deformation curves (with the paper's tensions)")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--json", action="store_true", help="print JSON (the curve too)")
     b.set_defaults(func=cmd_bench_push)
+
+
+PREFIX = "plc experiment bench-push"  # every error line: "plc experiment bench-push: <what>: <why>"
 
 
 def cmd_bench_push(args: argparse.Namespace) -> int:
@@ -42,13 +47,13 @@ def cmd_bench_push(args: argparse.Namespace) -> int:
         cfg = load_config(args.config)
         chain = cfg.chain(args.chain)
     except ConfigError as e:
-        print(f"plc: {e}", file=sys.stderr)
+        print(f"{PREFIX}: {e}", file=sys.stderr)
         return 2
     geometry = chain.geometry()
     tensions = args.tension_n if args.tension_n else list(PAPER_TENSIONS_N)
     problem = _bench_push_problem(args, tensions, chain, cfg.path)
     if problem:
-        print(f"plc: experiment bench-push: {problem}", file=sys.stderr)
+        print(f"{PREFIX}: {problem}", file=sys.stderr)
         return 2
 
     def run(t: float):
@@ -62,7 +67,10 @@ def cmd_bench_push(args: argparse.Namespace) -> int:
         try:
             plot_bench_push([by_t.get(t) or run(t) for t in shown], args.plot)
         except RuntimeError as e:  # matplotlib missing
-            print(f"plc: {e}", file=sys.stderr)
+            print(f"{PREFIX}: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            print(f"{PREFIX}: --plot {args.plot}: cannot write: {e.strerror or e}", file=sys.stderr)
             return 2
     if args.json:
         body = [r.as_json(args.curve_points or None) for r in runs]

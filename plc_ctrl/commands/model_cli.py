@@ -240,7 +240,7 @@ def _fk_picture(args, geom, q, tip):
 
     pictures.check_picture_path(args.plot, pictures.FK_SUFFIXES)
     chains = [(geom, q) if c.name == geom.name else (c.geometry(), np.array(c.initial_q_rad))
-              for c in load_config(args.config).chains]
+              for c in load_config(args.config, check_budget=False).chains]
     title = (f"{geom.name}: q = [{' '.join(f'{a:g}' for a in _deg_out(q))}] deg, "
              f"tip ({tip[0]:.1f}, {tip[1]:.1f}, {tip[2]:.1f}) mm")
     try:
@@ -257,12 +257,8 @@ def _workspace_sets(geom, held_q_rad):
     return joint_angle_sets(geom, np.zeros(geom.n) if held_q_rad is None else held_q_rad)
 
 
-DEFAULT_REACH_TOLERANCE_MM = 5.0  # "reachable" when the workspace resolution is not at hand
-RESOLUTION_AT_HAND_POINTS = 20_000  # below this many unique tips, computing it costs < 0.1 s
-
-
 def _ik(args, geom):
-    from plc_ctrl.model.ik import AUTO_ENUMERATION_LIMIT, solve_ik_batch
+    from plc_ctrl.model.ik import AUTO_ENUMERATION_LIMIT, reach_tolerance, solve_ik_batch
     from plc_ctrl.model.workspace import build_workspace, load_or_build_workspace
 
     if args.targets is not None:
@@ -289,7 +285,7 @@ def _ik(args, geom):
     chain_dir = None if direction is None else geom.vector_to_chain(direction)
     r = solve_ik_batch(geom, geom.to_chain_mm(targets), ref, method=args.method, cost=args.cost, direction=chain_dir,
                        workspace=ws, stiffness_model=args.model)
-    reach_mm, reach_from = _reach_tolerance(ws)
+    reach_mm, reach_from = reach_tolerance(geom, ref, ws)  # one rule, whatever the method or cache
     results = []
     for i in range(len(r)):
         results.append({"q_deg": _deg_out(r.q_rad[i]), "position_mm": _round(geom.to_robot_mm(r.position_mm[i])),
@@ -313,16 +309,6 @@ def _ik(args, geom):
     _emit(args, {"results": results, "targets": len(results), "reachable": len(results) - len(far),
                  "method": r.method, "cost": args.cost, "chain": geom.name, **common}, human)
     return 0
-
-
-def _reach_tolerance(ws):
-    """(tolerance, where it comes from): a target is reachable when the IK error is within
-    the chain's workspace resolution -- stored in the --cache file, or computed when the
-    workspace is small -- and within 5 mm where it is not at hand (meet-in-the-middle chains,
-    large workspaces without a cache)."""
-    if ws is not None and (ws.known_resolution_mm is not None or ws.unique_positions <= RESOLUTION_AT_HAND_POINTS):
-        return ws.resolution_mm(), "workspace resolution"
-    return DEFAULT_REACH_TOLERANCE_MM, "default"
 
 
 def _warn_out_of_reach(far, results, targets, reach_mm, reach_from, lines):
@@ -464,13 +450,18 @@ def register(subparsers, load_chain):
     p = subparsers.add_parser("ik", help="inverse kinematics: nearest tooth configuration")
     _common(p)
     which = p.add_mutually_exclusive_group(required=True)
-    which.add_argument("--target-mm", type=float, nargs=3, metavar=("X", "Y", "Z"))
+    which.add_argument("--target-mm", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                       help="the target tool tip in the robot frame (mm)")
     which.add_argument("--targets", metavar="FILE",
                        help="many targets, one 'x y z' (mm) a line; JSON: one result per target, in order")
     p.add_argument("--reference-deg", type=float, nargs="+", metavar="Q",
                    help="reference / current joint angles (deg); default all 0")
-    p.add_argument("--method", choices=("auto", "kdtree", "mitm"), default="auto")
-    p.add_argument("--cost", choices=("reference", "moves", "stiffness"), default="reference")
+    p.add_argument("--method", choices=("auto", "kdtree", "mitm"), default="auto",  # 2,000,000: AUTO_ENUMERATION_LIMIT
+                   help="kdtree: the enumerated workspace's k-d tree; mitm: exact meet in the middle; "
+                        "auto (default): kdtree up to 2,000,000 configurations, mitm beyond")
+    p.add_argument("--cost", choices=("reference", "moves", "stiffness"), default="reference",
+                   help="which of the configurations at the nearest tip: nearest --reference-deg (default), "
+                        "fewest joints moved, or stiffest along --direction")
     p.add_argument("--direction", type=float, nargs=3, metavar=("X", "Y", "Z"),
                    help="load direction for --cost stiffness")
     p.add_argument("--model", choices=("paper", "beam"), default="paper", help="stiffness model")
@@ -479,7 +470,7 @@ def register(subparsers, load_chain):
 
     p = subparsers.add_parser("stiffness", help="firmed stiffness and loosening thresholds")
     _common(p)
-    p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q")
+    p.add_argument("--q-deg", type=float, nargs="+", required=True, metavar="Q", help="joint angles (deg)")
     p.add_argument("--tension-n", type=float, default=None,
                    help="tendon tension of every joint (N); default the chain's lock tension")
     p.add_argument("--load-dir", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -494,7 +485,8 @@ def register(subparsers, load_chain):
     p.add_argument("--q-deg", type=float, nargs="+", metavar="Q",
                    help="angles of joints held by multi-joint tendon groups (deg), all n given")
     p.add_argument("--cache", metavar="FILE.npz", help="workspace cache file")
-    p.add_argument("--max-configurations", type=int, default=10_000_000)
+    p.add_argument("--max-configurations", type=int, default=10_000_000,
+                   help=f"refuse to enumerate more configurations than this (default 10^7, at most {MAX_ENUMERATED:,})")
     p.add_argument("--model", choices=("paper", "beam"), default="paper",
                    help="stiffness model for the plot colours")
     p.add_argument("--plot", metavar="FILE.png", help="point cloud coloured by stiffness")

@@ -33,7 +33,8 @@ from plc_ctrl.control.moves import shaft_limits
 from plc_ctrl.control.trajectory import Move
 from plc_ctrl.model.stiffness import joint_loosening_thresholds_n, load_moments_nmm
 
-__all__ = ["Configuration", "PlannedMove", "StepReport", "PlanReport", "build_plan", "register"]
+__all__ = ["Configuration", "PlannedMove", "StepReport", "PlanReport", "build_plan", "register",
+           "check_task", "check_task_text", "register_check_task"]
 
 
 @dataclass(frozen=True)
@@ -317,10 +318,10 @@ def _step_lines(s: StepReport, cfg: RobotConfig) -> list[str]:
 # --------------------------------------------------------------------------------- command
 def register(sub: Any) -> None:
     p = sub.add_parser("plan", help="a task's plan: moves, configurations, thresholds, tensions, time; a picture")
-    p.add_argument("--config", required=True)
-    p.add_argument("task")
+    p.add_argument("--config", required=True, metavar="FILE", help="robot config (YAML)")
+    p.add_argument("task", help="task file (YAML); refused whole, in one line, if the dry run refuses it")
     p.add_argument("--state-dir", type=Path, help="plan from this plcd state directory's journal")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the plan as JSON")
     p.add_argument("--plot", metavar="FILE.gif|FILE.png",
                    help="the backbone of every configuration: animated (.gif) or all in one picture (.png)")
     p.set_defaults(func=_cmd)
@@ -352,3 +353,68 @@ def _cmd(args: argparse.Namespace) -> int:
         out["plot"] = args.plot
     print(json.dumps(out) if args.json else report.text() + (f"\n  picture: {args.plot}" if args.plot else ""))
     return 0
+
+
+# --------------------------------------------------------------------------------- plc check-task
+def register_check_task(sub: Any) -> argparse.ArgumentParser:
+    """Add ``check-task --config C TASK [--state-dir DIR] [--json]``; its ``func`` is :func:`check_task`."""
+    p = sub.add_parser("check-task", help="validate a task file against a robot config (dry run)")
+    p.add_argument("--config", required=True, metavar="FILE", help="robot config (YAML)")
+    p.add_argument("task", help="task file (YAML)")
+    p.add_argument("--state-dir", type=Path, help="dry-run from this plcd state directory's journal (its doubts too)")
+    p.add_argument("--json", action="store_true", help="print the dry run's plan as JSON")
+    p.set_defaults(func=check_task)
+    return p
+
+
+def check_task(args: argparse.Namespace) -> int:
+    """``plc check-task``: the dry run alone; 0 and its plan, or 2 and one line
+    ``plc check-task: FILE: key.path: what is wrong``."""
+    from plc_ctrl.io.journal import JournalError
+    from plc_ctrl.shell.session import starting_estimate
+    from plc_ctrl.control.tasks import load_task
+
+    try:
+        cfg = load_config(args.config)
+        start, _ = starting_estimate(cfg, args.state_dir)  # from the journal, as plcd --state-dir would
+        task = load_task(args.task, cfg, start)
+    except (ConfigError, JournalError) as e:
+        print(f"plc check-task: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"task": task.name, "steps": len(task.goals), "joint_moves": task.joint_moves, "ok": True,
+                          "plan": [p.as_dict() for p in task.plan]}))
+    else:
+        print(check_task_text(args.task, cfg, task))
+    return 0
+
+
+def check_task_text(path: str, cfg: RobotConfig, task: Any) -> str:
+    """The dry run's plan, a line a step. On a robot of several chains every step that names
+    chains says which (``steps[0] move_joint (right): joint 3 +1 teeth``), and a step on several
+    chains gives each chain's moves and doubts (``left: joint 1 +1 teeth, …; right: …``)."""
+    several = len(cfg.chains) > 1
+    lines = [f"{path}: ok: {_count(len(task.goals), 'step')}, {_count(task.joint_moves, 'joint move')}"]
+    for p in task.plan:
+        per_chain = {c: (tuple(tuple(m) for m in d.get("moves", ())), tuple(d.get("uncertain_after", ())))
+                     for c, d in p.chains.items()} if p.chains else {}
+        named = list(per_chain) if per_chain else [p.chain] if p.chain is not None else []
+        line = f"  {p.where} {p.kind}" + (f" ({', '.join(named)})" if several and named else "")
+        if per_chain and any(moves for moves, _ in per_chain.values()):
+            line += ": " + "; ".join(f"{c}: {_moves_text(moves)}" for c, (moves, _) in per_chain.items() if moves)
+        elif p.moves:
+            line += ": " + _moves_text(p.moves)
+        if p.tension_n:
+            line += ": " + ", ".join(f"{g} → {t if isinstance(t, str) else f'{t:g} N'} ({p.duration_s[g]:.2f} s)"
+                                     for g, t in p.tension_n.items())
+        doubts = {c: u for c, (_, u) in per_chain.items() if u}
+        if doubts:
+            line += "; uncertain after: " + ", ".join(f"{c} joints {list(u)}" for c, u in doubts.items())
+        elif p.uncertain_after:
+            line += f"; uncertain after: joints {list(p.uncertain_after)}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def _moves_text(moves) -> str:
+    return ", ".join(f"joint {j} {d:+d} teeth" for j, d in moves)

@@ -2,11 +2,13 @@
 
 matplotlib is imported lazily inside each function; without it a
 :class:`MatplotlibMissing` error says how to install it.  Every function writes one PNG to
-``path`` and returns the path.  ``python -m plc_ctrl.commands.plots docs/`` renders the README
-figures.
+``path`` and returns the path.  ``python -m plc_ctrl.commands.plots [OUTDIR]`` renders the README
+figures (into ``docs`` by default; ``--help`` says so).
 """
 from __future__ import annotations
 
+import argparse
+import errno
 import os
 import sys
 
@@ -39,6 +41,8 @@ def pyplot():
 
 def save_figure(fig, path):
     d = os.path.dirname(os.path.abspath(os.fspath(path)))
+    if os.path.exists(d) and not os.path.isdir(d):  # else makedirs says only "File exists"
+        raise NotADirectoryError(errno.ENOTDIR, f"{d} is not a directory", d)
     os.makedirs(d, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
@@ -222,11 +226,27 @@ def bench_push(runs: list, path: str) -> None:
     save_figure(fig, path)
 
 
-if __name__ == "__main__":  # pragma: no cover
+def main(argv: list[str] | None = None) -> int:
+    """``python -m plc_ctrl.commands.plots [OUTDIR]``: the README's model figures."""
+    ap = argparse.ArgumentParser(
+        prog="python -m plc_ctrl.commands.plots",
+        description="Render the README's model figures (workspace, anisotropy, normalised stiffness, torsion, "
+                    "force-deflection) as PNG files into OUTDIR. Needs the plots extra: pip install -e '.[plots]'.")
+    ap.add_argument("outdir", nargs="?", default="docs", metavar="OUTDIR",
+                    help="directory to write the PNG files into, made if missing (default: docs)")
+    args = ap.parse_args(argv)
     try:
-        for p in render_docs_figures(sys.argv[1] if len(sys.argv) > 1 else "docs"):
-            print(p)
+        for path in render_docs_figures(args.outdir):
+            print(path)
     except MatplotlibMissing as e:
-        print(e, file=sys.stderr)
-        sys.exit(1)
+        print(f"plots: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"plots: {args.outdir}: cannot write: {e.strerror or e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
 

@@ -4,8 +4,9 @@ From the configuration the chain is in: the k-d tree over the chain's enumerable
 meet-in-the-middle beyond (``auto`` chooses; joints of a multi-joint tendon group stay where
 they are, since they cannot move one by one). The answer is the true nearest tooth
 configuration, ties broken by the cost. It is refused when the nearest reachable tip is farther
-than ``tolerance_mm`` — by default the chain's workspace resolution where it is at hand (a
-workspace of at most 20 000 distinct tips), else 5 mm — saying how far. The executors and the
+than ``tolerance_mm`` — by default the model's one rule (``model.ik.reach_tolerance``: the
+chain's workspace resolution where the joints IK moves have at most 20 000 tooth configurations,
+else 5 mm; the same as ``plc ik``'s, whatever the method) — saying how far. The executors and the
 dry run call the same function, so they agree.
 """
 
@@ -17,13 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from plc_ctrl.config import ChainConfig
-from plc_ctrl.model.ik import AUTO_ENUMERATION_LIMIT, joint_angle_sets, solve_ik
+from plc_ctrl.model.ik import AUTO_ENUMERATION_LIMIT, joint_angle_sets, reach_tolerance, solve_ik
 from plc_ctrl.model.workspace import Workspace, build_workspace
 
 from .planner import PlanError
 
-DEFAULT_TOLERANCE_MM = 5.0  # where the workspace resolution is not at hand
-RESOLUTION_AT_HAND_POINTS = 20_000
 COSTS = ("reference", "moves", "stiffness")
 METHODS = ("auto", "kdtree", "mitm")
 
@@ -85,7 +84,7 @@ def plan_reach(chain: ChainConfig, q_now_rad, target_mm, *, tolerance_mm: float 
     target = np.asarray(target_mm, float)
     r = solve_ik(geometry, geometry.to_chain_mm(target), q_now, method=method, cost=cost, direction=chain_dir,
                  workspace=ws)
-    tol = tolerance_mm if tolerance_mm is not None else _default_tolerance_mm(ws)
+    tol = tolerance_mm if tolerance_mm is not None else reach_tolerance(geometry, q_now, ws)[0]
     tip = geometry.to_robot_mm(r.position_mm)
     if r.error_mm > tol:
         raise PlanError(f"chain {chain.name!r}: the nearest reachable tip, ({tip[0]:.2f}, {tip[1]:.2f}, {tip[2]:.2f}) "
@@ -113,9 +112,3 @@ def prepared_reach(chain: ChainConfig, goal, teeth, direction, plan_in_tick: boo
     q_now = np.asarray(teeth, float) * chain.tooth_rad
     return plan_reach(chain, q_now, goal.target_mm, tolerance_mm=goal.tolerance_mm, cost=goal.cost,
                       method=goal.method, direction=direction)
-
-
-def _default_tolerance_mm(ws: Workspace | None) -> float:
-    if ws is not None and (ws.known_resolution_mm is not None or ws.unique_positions <= RESOLUTION_AT_HAND_POINTS):
-        return float(ws.resolution_mm())
-    return DEFAULT_TOLERANCE_MM

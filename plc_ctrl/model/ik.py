@@ -59,10 +59,15 @@ __all__ = [
     "joint_angle_sets",
     "AUTO_ENUMERATION_LIMIT",
     "COSTS",
+    "DEFAULT_REACH_TOLERANCE_MM",
+    "RESOLUTION_CONFIGURATIONS",
+    "reach_tolerance",
 ]
 
 COSTS = ("reference", "moves", "stiffness")
 AUTO_ENUMERATION_LIMIT = 2_000_000  # N^n above this: meet in the middle
+DEFAULT_REACH_TOLERANCE_MM = 5.0  # "reachable" on chains too large for their resolution (reach_tolerance)
+RESOLUTION_CONFIGURATIONS = 20_000  # up to this many configurations the resolution is the rule (a few ms)
 DEFAULT_TOL_MM = 1e-6
 MITM_SEED_ROWS = 64  # rows whose nearest distal tip seeds the upper bound
 MITM_SEED_SAMPLE = 4096  # rows sampled for zero-lower-bound seeds
@@ -556,6 +561,24 @@ def solve_ik_batch(
         return ik_kdtree_batch(ws, T, reference_q_rad, cost, teeth=geometry.teeth, **kw)
     solver = MitmSolver(geometry.length_mm, geometry.beta_rad, sets, geometry.tool_mm)
     return IKBatchResult.of([solver.solve(t, reference_q_rad, cost, teeth=geometry.teeth, **kw) for t in T], "mitm")
+
+
+def reach_tolerance(geometry: ChainGeometry, reference_q_rad=None,
+                    workspace: Workspace | None = None) -> tuple[float, str]:
+    """(tolerance in mm, where it comes from): the one rule for when the IK's nearest tip
+    counts as reaching a target, whatever the method and whether a workspace is at hand.
+
+    A chain with at most :data:`RESOLUTION_CONFIGURATIONS` tooth configurations over the
+    joints IK may move (:func:`joint_angle_sets`) gets its workspace resolution,
+    ``"workspace resolution"``: taken from ``workspace`` when it was enumerated over the same
+    angle sets (a cache stores the same value), else enumerated here, which costs a few
+    milliseconds.  A larger chain gets :data:`DEFAULT_REACH_TOLERANCE_MM`, ``"default"``,
+    even when a cache holds its resolution, so that ``--cache`` never changes a verdict.
+    """
+    sets = joint_angle_sets(geometry, reference_q_rad)
+    if math.prod(len(s) for s in sets) > RESOLUTION_CONFIGURATIONS:
+        return DEFAULT_REACH_TOLERANCE_MM, "default"
+    return float(_matching_workspace(geometry, sets, workspace).resolution_mm()), "workspace resolution"
 
 
 def _ik_setup(geometry, reference_q_rad, method, cost, direction, tol_mm, stiffness_model):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+import errno
 import os
 import tempfile
 import zipfile
@@ -355,6 +356,8 @@ def save_workspace(workspace: Workspace, path) -> None:
     """Write the workspace and its resolution to ``path`` (npz, no pickle), atomically."""
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
+    if os.path.exists(d) and not os.path.isdir(d):  # else makedirs says only "File exists"
+        raise NotADirectoryError(errno.ENOTDIR, f"{d} is not a directory", d)
     os.makedirs(d, exist_ok=True)
     arrays = dict(
         version=np.array(CACHE_FORMAT_VERSION), key=np.array(workspace.key),

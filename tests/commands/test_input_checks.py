@@ -99,7 +99,7 @@ def test_plcd_json_result_is_strict_json(tmp_path, capsys):
 def test_bench_push_refuses_bad_numbers(capsys, args, error):
     assert cli.main(["experiment", "bench-push", "--config", BENCH, *args]) == 2
     line = one_error_line(capsys)
-    assert line.startswith("plc: experiment bench-push: " + error), line
+    assert line.startswith("plc experiment bench-push: " + error), line
 
 
 def test_bench_push_without_separation_prints_no_nan(capsys):

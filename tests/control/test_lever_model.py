@@ -175,7 +175,7 @@ def test_no_order_at_all_is_refused_with_the_given_orders_overload(capsys, tmp_p
     f.write_text("name: t\nsteps:\n  - reconfigure: {q_deg: [72, 288, 252, 72, 0], load: {force_n: [-11, -1.6, -7.2]}}\n")
     assert cli.main(["check-task", "--config", str(config_path("five_unit_arm.yaml")), str(f)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"plc: {f}: steps[0].reconfigure: chain 'arm': the declared load would open joint")
+    assert err.startswith(f"plc check-task: {f}: steps[0].reconfigure: chain 'arm': the declared load would open joint")
     assert "\n" not in err
 
 

@@ -94,7 +94,7 @@ def test_plc_diagram_svg_says_what_is_missing_or_draws(tmp_path, capsys, monkeyp
     monkeypatch.setattr(shutil, "which", lambda name: None)  # as on a machine without Graphviz
     assert cli.main(["diagram", "--format", "png", "--out", str(out)]) == 1
     err = capsys.readouterr().err.strip()
-    assert err.startswith("plc: diagram: --format png needs Graphviz's dot program")
+    assert err.startswith("plc diagram: --format png needs Graphviz's dot program")
     assert "\n" not in err
 
 

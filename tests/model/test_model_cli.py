@@ -7,7 +7,6 @@ import pytest
 
 from plc_ctrl.model import ChainGeometry
 from plc_ctrl.commands.model_cli import register
-from plc_ctrl.model.workspace import build_workspace
 
 
 def make_parser(geoms):
@@ -201,13 +200,12 @@ def test_ik_far_target_answers_but_is_not_reachable(capsys, tmp_path):
     _, p = ARM.fk(np.radians(q))
     rc, out, err = run(capsys, ["ik", "--config", "c.yaml", "--target-mm", *map(str, p + 0.5), "--json"])
     assert json.loads(out)["reachable"] is True and err == ""
-    # with a cache the workspace resolution is at hand, and is the rule
+    # a cache changes nothing of the rule (one rule, whatever the method or cache)
     cache = str(tmp_path / "ws.npz")
     run(capsys, ["ik", "--config", "c.yaml", "--target-mm", "0", "0", "100", "--cache", cache])
     rc, out, err = run(capsys, ["ik", "--config", "c.yaml", "--target-mm", "0", "0", "600", "--cache", cache, "--json"])
     d = json.loads(out)
-    assert d["reach_tolerance_from"] == "workspace resolution"
-    assert d["reach_tolerance_mm"] == pytest.approx(build_workspace(ARM).resolution_mm(), abs=1e-8)
+    assert d["reach_tolerance_from"] == "default" and d["reach_tolerance_mm"] == 5.0
     f = tmp_path / "t.txt"
     f.write_text("0 0 600\n" + " ".join(str(v) for v in (p + 0.5).tolist()) + "\n")
     rc, out, err = run(capsys, ["ik", "--config", "c.yaml", "--targets", str(f), "--json"])
