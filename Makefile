@@ -23,7 +23,7 @@ $(STAMP): $(PY) pyproject.toml $(LOCK)
 # refresh the pins (and their hashes) from pyproject.toml's ranges; pip-tools lives apart from .venv
 lock:
 	@test -x $(TOOLS)/bin/pip-compile || { $(PYTHON) -m venv $(TOOLS) && $(TOOLS)/bin/pip install --quiet pip-tools; }
-	$(TOOLS)/bin/pip-compile --quiet --generate-hashes --extra dev --extra plots --strip-extras --allow-unsafe --no-emit-index-url --no-emit-find-links \
+	$(TOOLS)/bin/pip-compile --quiet --generate-hashes --extra dev --extra plots --extra live --strip-extras --allow-unsafe --no-emit-index-url --no-emit-find-links \
 		--output-file $(LOCK) pyproject.toml
 
 demo: $(STAMP)

@@ -24,7 +24,10 @@ At the end no new goals or faults come; the robot is brought to idle and every j
 list as uncertain must equal the simulator's. Memory: the resident set size (/proc/self/statm)
 at the start, after the first tenth of the ticks (warm) and at the end.
 
-    python tools/soak.py [--ticks 1000000] [--config five_unit_arm.yaml ...] [--seed 1] [--progress]
+    python tools/soak.py [--ticks 1000000] [--config five_unit_arm.yaml ...] [--seed 1] [--progress | --no-progress]
+
+``--progress``: a line on stderr every ~5 s of wall time (simulated time, ticks, goals, state); on
+by itself when stderr is a terminal, so the JSON on stdout (and a redirected stderr) stay clean.
 
 prints ``{"seed", "ticks", "robots": {config: {...}}}`` and exits 1 if a run failed: an invariant
 broke, an "internal error" fault, the robot was not back to idle a minute after a fault (a
@@ -68,7 +71,7 @@ from plc_ctrl.control.goals import (
 from plc_ctrl.control.planner import PlanError
 from plc_ctrl.control.recent import Recent
 from plc_ctrl.sim.faultbus import Delay, Drop, Duplicate, Fault, FaultBus, Reorder, by_message, by_node
-from plc_ctrl.shell.session import Session, SessionOptions
+from plc_ctrl.shell.session import Progress, Session, SessionOptions
 from plc_ctrl.sim import SimRobot
 from plc_ctrl.sim.invariants import InvariantChecker
 from plc_ctrl.sim.loads import ExternalLoad
@@ -598,13 +601,24 @@ def kept_lengths(s: Soak) -> dict[str, int]:
                for k in ("slip_events", "perch_events", "ambiguous_events")}}
 
 
-def soak(config: str | Path, ticks: int, seed: int, progress: bool = False, hooks=()) -> dict[str, Any]:
-    """One robot's soak; its report. ``hooks``: more tick hooks (tests: a world changed unseen)."""
+def say(line: str) -> None:
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def soak(config: str | Path, ticks: int, seed: int, progress: bool | Progress = False, hooks=()) -> dict[str, Any]:
+    """One robot's soak; its report. ``hooks``: more tick hooks (tests: a world changed unseen).
+    ``progress``: a line on stderr every few seconds of wall time (or through this ``Progress``)."""
     cfg = load_config(config if Path(config).exists() else CONFIG_DIR / config)
     rss_start = rss_kb()
     wall0 = time.perf_counter()
     s = Soak(cfg, seed)
     s.session.hooks.extend(hooks)
+    shown = progress if isinstance(progress, Progress) else Progress(say) if progress else None
+
+    def line() -> str:
+        return f"soak {cfg.name} ({100 * s.k / ticks:.0f}% of {ticks} ticks): {s.session.progress_line()}"
+
     failure = None
     rss_warm = None
     try:
@@ -612,9 +626,8 @@ def soak(config: str | Path, ticks: int, seed: int, progress: bool = False, hook
             s.tick()
             if s.k == max(1, ticks // 10):
                 rss_warm = rss_kb()
-            if progress and s.k % 100_000 == 0:
-                print(f"soak {cfg.name}: {s.k} ticks, {dict(s.outcomes)}, {time.perf_counter() - wall0:.0f} s",
-                      file=sys.stderr)
+            if shown is not None:
+                shown.tick(s.k, line)
         main_ticks = s.k
         s.finish()
     except (AssertionError, SoakFailure) as e:  # an invariant broke, or an internal error
@@ -674,7 +687,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ticks", type=int, default=1_000_000, help="control ticks per robot (default 10^6)")
     p.add_argument("--config", action="append", help="a robot config (file or shipped name); default: every shipped one")
     p.add_argument("--seed", type=int, default=1, help="seed of everything random (default 1)")
-    p.add_argument("--progress", action="store_true", help="a line on stderr every 10^5 ticks")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="a line on stderr every ~5 s of wall time (default: when stderr is a terminal)")
     args = p.parse_args(argv)
     if args.ticks < 1:
         print("soak: --ticks must be at least 1", file=sys.stderr)
@@ -687,7 +701,8 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"soak: --config: no such config {missing[0]!r} (shipped: {', '.join(SHIPPED)})", file=sys.stderr)
         return 2
-    robots = {Path(c).name: soak(c, args.ticks, args.seed, args.progress) for c in configs}
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    robots = {Path(c).name: soak(c, args.ticks, args.seed, progress) for c in configs}
     print(json.dumps({"seed": args.seed, "ticks": args.ticks, "robots": robots}, indent=2, allow_nan=False))
     return 1 if any(r["failure"] for r in robots.values()) else 0
 

@@ -243,7 +243,10 @@ class Controller:
         # frames from other hosts (setpoints, commands) are not ours to act on
 
     # -- faults ------------------------------------------------------------------------------
-    def fault(self, reason: str) -> None:
+    def fault(self, reason: str, goal_outcome: str = "failed") -> None:
+        """Latch FAULT: hold everything at the measured state, end the goal in progress
+        (``goal_outcome``: "aborted" when the shell cuts the session off, as a lockstep run's time
+        limit does — the goal did not fail, it was not let finish) and drop the queued ones."""
         if self.top_state == "FAULT":
             return
         reason = self.stall.blame(reason, self._now_s)
@@ -256,9 +259,10 @@ class Controller:
         self.hold_at_measured()
         if self._exec is not None:
             self._exec.on_fault(self._now_s)
-            self._end_goal(self._exec, "failed", reason)
+            self._end_goal(self._exec, goal_outcome, reason)
         self.event("fault", level="error", reason=reason, previous_state=prev)
-        self._abort_goals("fault")  # a fault ends the task: after a clear nothing resumes by itself
+        # a fault ends the task: after a clear nothing resumes by itself
+        self._abort_goals("fault" if goal_outcome == "failed" else reason)
 
     def hold_at_measured(self) -> None:
         for c in self.cfg.chains:

@@ -10,6 +10,8 @@
   config's text, the starting estimate, the controller's flags), ``/plc/tick`` (every tick's time
   and how many frames it read and sent) and ``/plc/input`` (every call the shell made on the
   controller between ticks: goals, stop, clear, e-stop, journal acknowledgements).
+  ``plcd --foxglove`` serves the same telemetry channels live (plc_ctrl/shell/foxglove_view.py),
+  made by the same ``SampleTopics``.
 
 How it hooks in (plc_ctrl/shell/recording.py): ``RecordTap`` is one of the Session's taps (``Session.taps``: every input the
 shell gives the controller, every tick's frames in and out) and listens to its event log; it only
@@ -203,6 +205,35 @@ def scene_update(cfg: Any, q_rad: dict[str, list[float]], uncertain: dict[str, l
     return {"deletions": [], "entities": entities}
 
 
+class SampleTopics:
+    """A sample (``record_sample``'s shape, plc_ctrl/shell/recording.py) as its messages on the
+    telemetry topics: ``/plc/state``, ``/plc/estimate``, ``/plc/tension``, ``/plc/shaft``, and
+    ``/plc/scene`` when the robot moved or its doubts changed (and at least every
+    SCENE_KEYFRAME_S). One a stream of samples: the recording's writer and the live view
+    (plc_ctrl/shell/foxglove_view.py) each keep their own, and make the same messages of them."""
+
+    def __init__(self, cfg: Any):
+        self.cfg = cfg
+        self.scene: tuple | None = None  # the scene last sent: angles and uncertain joints
+        self.scene_s = -math.inf
+
+    def messages(self, t: float, s: dict[str, Any], t_ns: int) -> list[tuple[str, Any]]:
+        """(topic, body) in the order they are written; ``t_ns`` stamps the scene."""
+        out: list[tuple[str, Any]] = [
+            ("/plc/state", {"t": t, "state": s["state"], "fault": s["fault"], "all_locked": s["all_locked"]}),
+            ("/plc/estimate", {"t": t, "chains": {
+                ch.name: {"q_deg": [round(math.degrees(q), 6) for q in s["q_rad"][ch.name]],
+                          "known": [j not in s["uncertain"][ch.name] for j in range(1, ch.n_joints + 1)],
+                          "uncertain": s["reasons"][ch.name]} for ch in self.cfg.chains}}),
+            ("/plc/tension", {"t": t, "tension_n": s["tension_n"], "tendon_mm": s["tendon_mm"]}),
+            ("/plc/shaft", {"t": t, "shaft_rad": s["shaft_rad"]})]
+        scene = (tuple(tuple(q) for q in s["q_rad"].values()), tuple(tuple(j) for j in s["uncertain"].values()))
+        if scene != self.scene or t - self.scene_s >= SCENE_KEYFRAME_S:  # entities stay until replaced
+            self.scene, self.scene_s = scene, t
+            out.append(("/plc/scene", scene_update(self.cfg, s["q_rad"], s["uncertain"], t_ns)))
+        return out
+
+
 # ---------------------------------------------------------------------------------------------
 # the writer, where there is time to write (the tap: plc_ctrl/shell/recording.py)
 
@@ -235,8 +266,7 @@ class RecordWriter(threading.Thread):
             self.channels[topic] = self.mcap.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self.errors: list[str] = []
         self.wall0 = time.time()
-        self._scene: tuple | None = None
-        self._scene_s = -math.inf
+        self.topics = SampleTopics(cfg)
         self.closed = False
         self.start()
 
@@ -305,17 +335,8 @@ class RecordWriter(threading.Thread):
                 is_extended_id=extended, is_rx=is_rx, channel=self.channel))
 
     def _sample(self, t: float, s: dict[str, Any]) -> None:
-        self._message("/plc/state", t, {"t": t, "state": s["state"], "fault": s["fault"], "all_locked": s["all_locked"]})
-        self._message("/plc/estimate", t, {"t": t, "chains": {
-            ch.name: {"q_deg": [round(math.degrees(q), 6) for q in s["q_rad"][ch.name]],
-                      "known": [j not in s["uncertain"][ch.name] for j in range(1, ch.n_joints + 1)],
-                      "uncertain": s["reasons"][ch.name]} for ch in self.cfg.chains}})
-        self._message("/plc/tension", t, {"t": t, "tension_n": s["tension_n"], "tendon_mm": s["tendon_mm"]})
-        self._message("/plc/shaft", t, {"t": t, "shaft_rad": s["shaft_rad"]})
-        scene = (tuple(tuple(q) for q in s["q_rad"].values()), tuple(tuple(j) for j in s["uncertain"].values()))
-        if scene != self._scene or t - self._scene_s >= SCENE_KEYFRAME_S:  # entities stay until replaced
-            self._scene, self._scene_s = scene, t
-            self._message("/plc/scene", t, scene_update(self.cfg, s["q_rad"], s["uncertain"], self._ns(t)))
+        for topic, body in self.topics.messages(t, s, self._ns(t)):
+            self._message(topic, t, body)
 
     def _message(self, topic: str, t_s: float, body: Any) -> None:
         t_ns = self._ns(t_s)

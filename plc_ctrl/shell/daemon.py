@@ -17,12 +17,16 @@
 from __future__ import annotations
 
 import argparse
+import getpass
 import os
+import stat
 import sys
+import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
+from plc_ctrl import __version__
 from plc_ctrl.shell.api import IDLE_TIMEOUT_S
 from plc_ctrl.config import ConfigError, load_config_with_text
 from plc_ctrl.io.eventlog import EventLog, session_start_record
@@ -30,7 +34,7 @@ from plc_ctrl.io.journal import JournalError
 from plc_ctrl.jsonout import dumps
 from plc_ctrl.shell.realtime import RealtimeRequest
 from plc_ctrl.reader import argument_problem
-from plc_ctrl.shell.session import Session, SessionOptions, run_lockstep, starting_estimate
+from plc_ctrl.shell.session import MAX_SIM_S, Progress, Session, SessionOptions, run_lockstep, starting_estimate
 from plc_ctrl.shell.lock import LockError, daemon_locks
 from plc_ctrl.shell.signals import Signals
 from plc_ctrl.control.tasks import Task, load_task
@@ -41,8 +45,16 @@ EXIT_USAGE = 2
 DRY_RUN_LIMIT_S = 10.0
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        """A bad argument in one line (argparse's usage block is for --help), exit 2."""
+        _say(f"plcd: {message} (plcd --help)")
+        raise SystemExit(EXIT_USAGE)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="plcd", description="PLC robot control daemon")
+    p = _Parser(prog="plcd", description="PLC robot control daemon")
+    p.add_argument("--version", action="version", version=f"plcd {__version__}")
     p.add_argument("--config", required=True, help="robot config YAML (config/*.yaml)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="simulated firmware on a virtual CAN bus")
@@ -60,15 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.add_argument("--realtime", action="store_true", help="with --sim --run: run on the wall clock, not lockstep")
-    p.add_argument("--duration-s", type=float, help="real-time mode: stop by itself after this long")
-    p.add_argument("--max-sim-s", type=float, default=600.0, help="lockstep: give up after this much virtual time")
+    p.add_argument("--duration-s", type=float, help="real time (not a lockstep --sim --run): stop by itself after "
+                                                    "this long")
+    p.add_argument("--max-sim-s", type=float, help=f"lockstep (--sim --run): cut the run off after this much "
+                                                   f"simulated time (default {MAX_SIM_S:g})")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="lockstep (--sim --run): a progress line on stderr every few seconds of wall time "
+                        "(default: when stderr is a terminal)")
     p.add_argument("--socket", type=Path, help="serve the API here (default in real time: STATE_DIR/plcd.sock); "
                                                "the control socket (estop, stop, status) is beside it")
     p.add_argument("--record", metavar="DIR", type=Path,
                    help="record the bus (DIR/can.log, candump format) and telemetry (DIR/telemetry.mcap)")
-    p.add_argument("--dry-run-limit-s", type=float, default=DRY_RUN_LIMIT_S,
+    p.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="real time: a live view for Foxglove at ws://HOST:PORT (host 127.0.0.1 unless given; port 0: "
+                        "any free one, said on stderr): the recording's telemetry channels "
+                        "(needs pip install 'foxglove-sdk>=0.30,<0.31')")
+    p.add_argument("--dry-run-limit-s", type=float,
                    help=f"real time: a submitted task's dry run is stopped after this long (default {DRY_RUN_LIMIT_S:g})")
-    p.add_argument("--idle-timeout-s", type=float, default=IDLE_TIMEOUT_S,
+    p.add_argument("--idle-timeout-s", type=float,
                    help=f"real time: an API connection that sends nothing this long (with no subscription and no "
                         f"pending wait) is closed (default {IDLE_TIMEOUT_S:g})")
     p.add_argument("--rt", action="store_true",
@@ -114,7 +135,15 @@ def _print_human(result: dict[str, Any], task: Task | None) -> None:
 
 
 def _deg(q: list[float]) -> str:
-    return "[" + ", ".join(f"{x:.1f}" for x in q) + "]"
+    """Angles as a person reads them: wrapped to [0, 360), one decimal, never -0.0."""
+    return "[" + ", ".join(f"{wrapped_deg(x):.1f}" for x in q) + "]"
+
+
+def wrapped_deg(x: float, decimals: int = 1) -> float:
+    """An angle in degrees, rounded to ``decimals`` and wrapped to [0, 360), never -0.0 — as the
+    summary prints it (rounded first: 359.96 is 0.0, not 360.0; -0.04 is 0.0, not -0.0)."""
+    w = round(float(x), decimals) % 360.0
+    return w + 0.0  # (+0.0: a -0.0 the modulo leaves becomes 0.0)
 
 
 def _argument_problem(args: argparse.Namespace) -> str | None:
@@ -123,6 +152,7 @@ def _argument_problem(args: argparse.Namespace) -> str | None:
                or argument_problem("--max-sim-s", args.max_sim_s, lo=0, lo_open=True)
                or argument_problem("--dry-run-limit-s", args.dry_run_limit_s, lo=0, lo_open=True, hi=3600)
                or argument_problem("--idle-timeout-s", args.idle_timeout_s, lo=0, lo_open=True, hi=86400)
+               or _mode_flags_problem(args)
                or _realtime_flags_problem(args))
     if problem is None and args.sim_process and (not args.sim or _lockstep(args)):
         problem = ("--sim-process: the simulated robot in its own process runs in real time with --sim "
@@ -130,6 +160,8 @@ def _argument_problem(args: argparse.Namespace) -> str | None:
     problem = problem or (_state_dir_problem(args.state_dir) if args.state_dir is not None else None)
     if problem is None and args.socket is not None and _lockstep(args):
         problem = "--socket: a lockstep run (--sim --run) has no API: add --realtime, or drop --socket"
+    if problem is None and _socket_path(args) is not None:  # before its lock file is made beside it
+        problem = _socket_dir_problem(_socket_path(args), given=args.socket is not None)
     return problem
 
 
@@ -137,15 +169,76 @@ def _place_problem(args: argparse.Namespace) -> str | None:
     """Where plcd would serve and record (checked once it holds its locks: a live plcd's socket is
     named by the lock, with its pid)."""
     problem = None
-    if _socket_path(args) is not None:
+    path = _socket_path(args)
+    if path is not None:
         from plc_ctrl.shell.api import socket_problem
 
-        problem = socket_problem(_socket_path(args))
+        problem = socket_problem(path)
     if problem is None and args.record is not None:
         from plc_ctrl.io.record import record_dir_problem
 
         problem = record_dir_problem(args.record)
+    if problem is None and args.foxglove is not None:
+        from plc_ctrl.shell.foxglove_view import foxglove_problem
+
+        problem = foxglove_problem(args.foxglove, lockstep=_lockstep(args))
     return problem
+
+
+def _mode_flags_problem(args: argparse.Namespace) -> str | None:
+    """An option of the other mode (lockstep or real time), which would be ignored: refused."""
+    if _lockstep(args):
+        if args.duration_s is not None:
+            return ("--duration-s: a lockstep run (--sim --run) ends when its task does, on simulated time: "
+                    "limit it with --max-sim-s, or add --realtime to run it on the wall clock")
+        for flag, value in (("--dry-run-limit-s", args.dry_run_limit_s), ("--idle-timeout-s", args.idle_timeout_s)):
+            if value is not None:
+                return f"{flag}: a lockstep run (--sim --run) has no API: add --realtime, or drop {flag}"
+        return None
+    if args.max_sim_s is not None:
+        return ("--max-sim-s: the simulated-time limit of a lockstep run (--sim --run); in real time "
+                "give --duration-s")
+    if args.progress:
+        return ("--progress: the progress line is for a lockstep run (--sim --run); in real time ask plc status "
+                "(or plc watch)")
+    return None
+
+
+def _socket_dir_problem(path: Path, given: bool = True) -> str | None:
+    """A socket's directory that is not plcd's alone (say /tmp): refused with a place that works —
+    a directory of its own, which plcd makes (mode 0700) — never "chmod" a directory others use
+    (only plcd's own: its state directory, when the socket is the default STATE_DIR/plcd.sock)."""
+    directory = path.parent
+    try:
+        st = os.stat(directory)
+    except OSError:
+        return None  # not there yet: made private (0700) by socket_problem, or it says why not
+    if st.st_uid == os.getuid() and not st.st_mode & 0o077:
+        return None
+    why = (f"its directory {directory} belongs to uid {st.st_uid}, not to plcd's ({os.getuid()})"
+           if st.st_uid != os.getuid() else
+           f"others can enter its directory {directory} (mode {stat.S_IMODE(st.st_mode):04o})")
+    own = _private_socket_dir() / path.name
+    mine = st.st_uid == os.getuid()
+    if not given:  # STATE_DIR/plcd.sock: the state directory is plcd's own
+        fix = (f"chmod 700 {directory} (plcd's state directory)" if mine
+               else f"run plcd as its owner (uid {st.st_uid})") + f", or give --socket {own}"
+    elif own.parent == directory:  # plcd's own directory for sockets, opened or someone else's
+        fix = (f"chmod 700 {directory} (plcd's own)" if mine else f"remove {directory} (plcd makes it again, 0700)"
+               ) + ", or leave --socket out (with --state-dir it is STATE_DIR/plcd.sock)"
+    else:
+        fix = (f"give --socket {own} (plcd makes {own.parent}, mode 0700), or leave --socket out "
+               f"(with --state-dir it is STATE_DIR/plcd.sock)")
+    return f"--socket {path}: {why}: the socket needs a directory only plcd's user can enter — {fix}"
+
+
+def _private_socket_dir() -> Path:
+    """$TMPDIR/plcd-USER: a directory of plcd's own for a socket, made 0700 when first used."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = str(os.getuid())
+    return Path(tempfile.gettempdir()) / f"plcd-{user}"
 
 
 def _lockstep(args: argparse.Namespace) -> bool:
@@ -196,14 +289,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _say(line: str) -> None:
-    try:
-        print(line, file=sys.stderr, flush=True)
-    except OSError:
+    try:  # one write a line: the lockstep event log's thread writes stderr too
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
         pass
 
 
 def run(argv: list[str] | None, signals: Signals) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --version, --help (0) or a bad argument (2, said in one line)
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     if args.interface and not args.channel:
         _say("plcd: --interface needs --channel (e.g. --interface socketcan --channel can0)")
         return EXIT_USAGE
@@ -290,10 +387,13 @@ def _run(args: argparse.Namespace, argv: list[str] | None, signals: Signals, cfg
                 recorder = Recorder(session, args.record, config_text=config_text)
             if task:
                 session.submit(list(task.goals))
-            result = run_lockstep(session, args.max_sim_s, signals)
+            max_sim_s = MAX_SIM_S if args.max_sim_s is None else args.max_sim_s
+            show = sys.stderr.isatty() if args.progress is None else args.progress
+            result = run_lockstep(session, max_sim_s, signals, progress=Progress(_say) if show else None,
+                                  prefix=f"plcd: {cfg.name}: ")
             result["time_limit_reached"] = bool(limit_hit)
             if limit_hit:
-                result["notes"].append(f"time limit reached: --max-sim-s {args.max_sim_s:g} s of simulated time")
+                result["notes"].append(f"time limit reached: --max-sim-s {max_sim_s:g} s of simulated time")
         else:
             result = _run_realtime(args, session, cfg, config_text, log_path, task, signals,
                                    sim_proc.watch if sim_proc is not None else None)
@@ -345,10 +445,13 @@ def _run_realtime(args: argparse.Namespace, session: Session, cfg: Any, config_t
     from plc_ctrl.shell.controlsock import control_socket_path
 
     socket_path = _socket_path(args)
+    dry_run_limit_s = DRY_RUN_LIMIT_S if args.dry_run_limit_s is None else args.dry_run_limit_s
+    idle_timeout_s = IDLE_TIMEOUT_S if args.idle_timeout_s is None else args.idle_timeout_s
     spec = default_service_spec(cfg, config_text=config_text, socket=socket_path, log_path=log_path,
                                 log_level=args.log_level, record_dir=args.record,
-                                record_channel=recording_channel(session), dry_run_limit_s=args.dry_run_limit_s,
-                                api={"idle_timeout_s": args.idle_timeout_s})
+                                record_channel=recording_channel(session), dry_run_limit_s=dry_run_limit_s,
+                                api={"idle_timeout_s": idle_timeout_s})
+    spec["foxglove"] = args.foxglove
     opts = RealtimeOptions(duration_s=args.duration_s, exit_when_idle=task is not None,
                            goals=list(task.goals) if task else [], on_second=on_second,
                            rt=RealtimeRequest(rt=args.rt, cpu=args.cpu, priority=cfg.realtime.priority), service=spec,

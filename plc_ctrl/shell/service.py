@@ -3,10 +3,11 @@
 Started by the control process (``service_link.py``) with one end of the channel. It serves the
 API (``plc_ctrl/shell/api.py``), runs dry runs in a worker process with a time limit
 (``dryrun_worker.py``), writes the event log (``io/eventlog.py``) and the recording
-(``io/record.py``'s writer), and fans out events and telemetry to subscribers — all from what the
-control process sends it: per tick at most one packet of events, replies, ended submissions, a
-status snapshot, a telemetry sample and recording items. Its commands go back the same way and
-are answered between two ticks.
+(``io/record.py``'s writer), and fans out events and telemetry to subscribers (and, with ``plcd
+--foxglove``, to Foxglove: ``foxglove_view.py``) — all from what the control process sends it:
+per tick at most one packet of events, replies, ended submissions, a status snapshot, a
+telemetry sample and recording items. Its commands go back the same way and are answered
+between two ticks.
 
 Signals: SIGINT and SIGHUP are the control process's (a terminal's Ctrl-C or hang-up reaches the
 whole process group: plcd decides); SIGTERM ends this process cleanly; it also ends when the
@@ -41,11 +42,14 @@ class Service:
         self.snapshot_at = 0.0
         self.log_out: Any = None
         self.recorder: Any = None
+        self.view: Any = None  # plcd --foxglove: foxglove_view.FoxgloveView
         self.api: Any = None
         self.dry_runner: Any = None
         self._replies: dict[int, asyncio.Future] = {}
         self._ids = itertools.count(1)
         self._telemetry_hz = 0.0
+        self._api_hz = 0.0  # what the API's subscribers ask for
+        self._view_hz = 0.0  # what the live view asks for (without a recording's samples)
         self._done = asyncio.Event()
         self._writer_on = False
         self._api_task: asyncio.Task | None = None
@@ -69,6 +73,8 @@ class Service:
             self._replies.pop(rid, None)
 
     def set_telemetry_hz(self, hz: float) -> None:
+        self._api_hz = hz
+        hz = max(hz, self._view_hz)
         if hz != self._telemetry_hz:
             self._telemetry_hz = hz
             self._send({"commands": [(None, "telemetry", {"hz": hz})]})
@@ -120,6 +126,10 @@ class Service:
             self.api.on_outcomes(p["outcomes"])
         if "sample" in p and self.api is not None:
             self.api.on_sample(p["sample"])
+        if "sample" in p and self.view is not None:
+            self.view.on_telemetry(p["sample"], self.snapshot)
+        if "record" in p and self.view is not None:
+            self.view.on_record(p["record"])
         if "record" in p and self.recorder is not None:
             for item in p["record"]:
                 self.recorder.put(item)
@@ -136,6 +146,8 @@ class Service:
                 self.log_out.write(e)
         if self.api is not None:
             self.api.on_events(events)
+        if self.view is not None:
+            self.view.on_events(events)
         if self.recorder is not None:
             for e in events:
                 self.recorder.put(("event", e.get("t") or 0.0, e))
@@ -171,17 +183,45 @@ class Service:
         self.info = {"robot": h["robot"], "config_path": h["config_path"], "control_pid": h["control_pid"],
                      "control_rate_hz": h["control_rate_hz"]}
         self.log_out = EventLog(Path(h["log_path"]) if h["log_path"] else None, h["log_level"])
-        if h.get("record_dir"):
+        cfg = None
+        if h.get("record_dir") or h.get("foxglove"):
             from plc_ctrl.config import parse_config
-            from plc_ctrl.io.record import RecordWriter
             from plc_ctrl.reader import parse_yaml
 
             cfg = parse_config(parse_yaml(h["config_text"], h["config_path"]), h["config_path"])
+        if h.get("record_dir"):
+            from plc_ctrl.io.record import RecordWriter
+
             self.recorder = RecordWriter(Path(h["record_dir"]), cfg, h["record_channel"], on_error=self._recording_failed)
+        if h.get("foxglove"):
+            self._start_view(cfg)
         if h.get("recording_lost"):
             self.log("recording_ended", level="warning", record_dir=h["recording_lost"],
                      why="the service process that wrote it ended; a recording is not continued by another")
         self.dry_runner = DryRunner(h["config_path"], h["config_text"], h["dry_run_limit_s"])
+
+    def _start_view(self, cfg: Any) -> None:
+        """plcd --foxglove: the live view, fed by the recording's samples when the control process
+        records (its tap runs for as long as that process does), else by telemetry at VIEW_HZ.
+        One that cannot start is said; the rest of plcd goes on."""
+        from .foxglove_view import VIEW_HZ, FoxgloveView, ViewError
+
+        where = self.hello["foxglove"]
+        try:
+            self.view = FoxgloveView(cfg, where, on_error=self._view_failed)
+        except ViewError as e:
+            _say(f"plcd: --foxglove {where}: {e}")
+            self.log("foxglove_failed", level="error", address=where, error=str(e))
+            return
+        _say(f"plcd: live view for Foxglove at {self.view.url}")
+        self.log("foxglove_serving", url=self.view.url)
+        if not (self.hello.get("record_dir") or self.hello.get("recording_lost")):
+            self._view_hz = VIEW_HZ
+            self.set_telemetry_hz(self._api_hz)
+
+    def _view_failed(self, why: str) -> None:
+        _say(f"plcd: --foxglove {self.hello.get('foxglove')}: {why}")
+        self.log("foxglove_failed", level="error", error=why)
 
     def _recording_failed(self, why: str) -> None:
         """From the writer's thread: said in the log (and on stderr) as it happens, once."""
@@ -232,11 +272,20 @@ class Service:
             await self.api.close()
         if self.dry_runner is not None:
             await self.dry_runner.close()
+        if self.view is not None:
+            self.view.close()
         if self.recorder is not None:
             for problem in self.recorder.close()[1:]:  # (the first was said when it happened)
                 print(f"plcd: --record {self.hello.get('record_dir')}: {problem}", file=sys.stderr)
         if self.log_out is not None:
             self.log_out.close()
+
+
+def _say(line: str) -> None:
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except OSError:
+        pass  # a terminal that hung up
 
 
 def _die_with_parent() -> None:

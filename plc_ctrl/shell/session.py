@@ -13,6 +13,7 @@ and its ``taps`` hear each one and each tick's frames in and out: a recording is
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -32,6 +33,9 @@ from plc_ctrl.io.ports import Port
 from plc_ctrl.sim import SimRobot
 
 TickHook = Callable[["Session", float, list[Frame]], None]
+
+MAX_SIM_S = 600.0  # a lockstep run gives up after this much simulated time (plcd --max-sim-s)
+PROGRESS_EVERY_S = 5.0  # wall seconds between the progress lines of a long lockstep run
 
 
 class SessionTap(Protocol):
@@ -99,6 +103,7 @@ class Session:
         self._acked: tuple[int, str | None] = (0, None)
         self.now_s = 0.0
         self.notes: list[str] = []
+        self.goals_submitted = 0  # every goal the shell gave the controller (the progress line's total)
         self.journal: JournalWriter | None = None
         self.synchronous_journal = False  # lockstep: every record is on disk before the next tick
         estimate = Estimate(cfg)
@@ -165,6 +170,7 @@ class Session:
 
     def submit(self, goals: list[Goal]) -> None:
         self._input("submit", goals)
+        self.goals_submitted += len(goals)
         self.controller.submit(goals)
 
     def request_stop(self) -> None:
@@ -178,6 +184,35 @@ class Session:
     def request_estop(self) -> None:
         self._input("request_estop")
         self.controller.request_estop()
+
+    def cut_off(self, why: str) -> bool:
+        """End the session here, between ticks, without a stop (a lockstep run's time limit): a
+        joint whose tendon had begun to let go is uncertain (it may have turned unseen), the goal in
+        progress is recorded aborted and the queued ones dropped, and the robot is held where it is
+        (FAULT, ``why`` its reason; journaled and logged now: no tick follows). A robot at rest
+        (idle, nothing queued), stopped or held already is left as it is. True if it cut."""
+        c = self.controller
+        if c.state == "STOPPED" or c.top_state == "FAULT" or (c.state == "IDLE" and not c.busy):
+            return False
+        for mover in c.movers():
+            if mover.released:
+                c.robot.doubt(mover.move.chain, mover.group.joints,
+                              f"the run was cut off during its move ({mover.phase.lower()} phase): it may have "
+                              f"turned unseen; its angle is dead-reckoned up to the cut-off", self.now_s)
+        self._input("fault", why, "aborted")
+        c.fault(why, "aborted")
+        self._write_journal()
+        events = c.drain_events()
+        if events:
+            self._handle_events(events)
+        return True
+
+    def progress_line(self) -> str:
+        """Where a lockstep run is, in one line: simulated time, ticks, goals, state."""
+        c = self.controller
+        ended = [f"{n} {what}" for n, what in ((c.goals_failed, "failed"), (c.goals_aborted, "aborted")) if n]
+        return (f"t={self.now_s:.1f} s simulated, {c.stats['ticks']} ticks, goals {c.goals_done}/"
+                f"{self.goals_submitted} done{' (' + ', '.join(ended) + ')' if ended else ''}, state {c.state}")
 
     def _ack_journal(self) -> None:
         """The journal writer's word, given to the controller when it changed."""
@@ -320,9 +355,40 @@ class Session:
         return {c.name: {g.name: t[g.name] for g in c.groups} for c in self.cfg.chains}
 
 
-def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None) -> dict[str, Any]:
-    """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time.
-    ``signals`` (``stops``/``clears`` counters, e.g. plcd's) are acted on between ticks."""
+class Progress:
+    """A progress line every ``every_s`` of wall time (default ``PROGRESS_EVERY_S``) through
+    ``say``, for a long lockstep run. The shell reads the wall clock between ticks, every
+    ``CHECK_EVERY`` ticks; the controller never does, so its frames are the same with or without."""
+
+    CHECK_EVERY = 64
+
+    def __init__(self, say: Callable[[str], None], every_s: float | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.say = say
+        self.every_s = PROGRESS_EVERY_S if every_s is None else every_s
+        self.clock = clock
+        self.start_s = clock()
+        self.next_s = self.start_s + self.every_s
+        self.lines = 0
+
+    def tick(self, k: int, line: Callable[[], str]) -> None:
+        """After tick ``k``: say ``line()`` if a line is due."""
+        if k % self.CHECK_EVERY:
+            return
+        now = self.clock()
+        if now < self.next_s:
+            return
+        self.say(f"{line()}, {now - self.start_s:.0f} s wall")
+        self.next_s = now + self.every_s
+        self.lines += 1
+
+
+def run_lockstep(session: Session, max_sim_s: float = MAX_SIM_S, signals: Any = None,
+                 progress: Progress | None = None, prefix: str = "") -> dict[str, Any]:
+    """Run until the goals are done (then stop cleanly), a fault, or max_sim_s of virtual time
+    (then the run is cut off: ``Session.cut_off``). ``signals`` (``stops``/``clears`` counters,
+    e.g. plcd's) are acted on between ticks; ``progress`` says where the run is now and then
+    (``prefix`` before each line)."""
     c = session.controller
     session.synchronous_journal = True
     period = session.cfg.period_s
@@ -342,6 +408,8 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None
             seen_stops, seen_clears = signals.stops, signals.clears
         session.tick(now_s)
         k += 1
+        if progress is not None:
+            progress.tick(k, lambda: prefix + session.progress_line())
         if c.state == "STOPPED":
             break
         if c.state == "FAULT":
@@ -354,6 +422,7 @@ def run_lockstep(session: Session, max_sim_s: float = 600.0, signals: Any = None
             session.request_stop()
         if now_s >= max_sim_s:
             session.log_event({"t": now_s, "event": "sim_time_limit", "level": "error", "max_sim_s": max_sim_s})
+            session.cut_off(f"time limit reached: --max-sim-s {max_sim_s:g} s of simulated time: the run was cut off")
             break
     out = session.summary()
     out["sim_s"] = round(k * period, 6)
