@@ -61,10 +61,17 @@ def loop_window(path: Path) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--phase-s", type=float, default=5.0)
-    ap.add_argument("--clients", type=int, default=8)
-    ap.add_argument("--hz", type=float, default=50.0)
+    ap = argparse.ArgumentParser(description=(
+        "Does the API cost the control tick? Starts plcd in real time on the simulated five-unit arm "
+        "(--sim, idle) and reads its loop timing (lateness, compute, overruns) from the status over "
+        "its last 1250 ticks (5 s at 250 Hz): first with no client, then while CLIENTS clients poll "
+        "status at HZ each and one subscribes to telemetry at HZ. Prints JSON."))
+    ap.add_argument("--phase-s", type=float, default=5.0,
+                    help="seconds of each phase, idle then loaded (default 5)")
+    ap.add_argument("--clients", type=int, default=8,
+                    help="clients polling status during the loaded phase (default 8)")
+    ap.add_argument("--hz", type=float, default=50.0,
+                    help="rate of each status poller and of the telemetry subscription, Hz (default 50)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         state = Path(tmp) / "state"
