@@ -292,8 +292,8 @@ def _one_line_step(kind: str, args: argparse.Namespace, **body: Any) -> dict[str
 
 
 def _submit_step(conn: Connection, args: argparse.Namespace, step: dict[str, Any]) -> int:
-    name = f"plc {args.command}"
-    return _queued(conn, args, conn.call("submit", steps=[step], name=name, source=name))
+    # (errors then read "plc move: request: steps[0].move_joint.joint: …": the step the options made)
+    return _queued(conn, args, conn.call("submit", steps=[step], name=f"plc {args.command}"))
 
 
 def _move(conn: Connection, args: argparse.Namespace) -> int:

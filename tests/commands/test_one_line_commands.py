@@ -44,7 +44,7 @@ def test_a_bad_one_line_motion_is_one_line_and_exit_2(daemon, capsys):
     capsys.readouterr()
     assert cli.main(["move", "--joint", "2", "--q-deg", "40", "--socket", sock]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("plc move: ") and "steps[0].move_joint.q_deg: must be a multiple of 36°" in err
+    assert err.startswith("plc move: request: steps[0].move_joint.q_deg: must be a multiple of 36°"), err
     assert "\n" not in err
     with pytest.raises(SystemExit) as e:
         cli.main(["move", "--joint", "2", "--q-deg", "nan", "--socket", sock])
