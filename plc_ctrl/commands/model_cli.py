@@ -4,7 +4,7 @@
 object.  ``load_chain(config_path, chain_name_or_None)`` must return a
 :class:`plc_ctrl.model.ChainGeometry`.  Every subcommand stores its handler as
 ``args.func``; ``args.func(args)`` prints the result (JSON with ``--json``, in the shapes
-the README documents, else one human line) and returns the exit code: 0 on success, 2 on bad
+docs/models.md documents, else one human line) and returns the exit code: 0 on success, 2 on bad
 input (message on stderr, no traceback), 1 when an optional extra (matplotlib) is missing.
 
 Degrees exist only here (``*_deg``); everything passed to the model is in radians.

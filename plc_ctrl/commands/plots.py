@@ -2,7 +2,7 @@
 
 matplotlib is imported lazily inside each function; without it a
 :class:`MatplotlibMissing` error says how to install it.  Every function writes one PNG to
-``path`` and returns the path.  ``python -m plc_ctrl.commands.plots [OUTDIR]`` renders the README
+``path`` and returns the path.  ``python -m plc_ctrl.commands.plots [OUTDIR]`` renders the docs'
 figures (into ``docs`` by default; ``--help`` says so).
 """
 from __future__ import annotations
@@ -192,7 +192,7 @@ def plot_force_deflection(geometry: ChainGeometry, path, tensions_n=(0, 30, 40, 
 
 
 def render_docs_figures(outdir="docs"):
-    """Render the README pictures into ``outdir``."""
+    """Render the docs' model pictures into ``outdir``."""
     from plc_ctrl.model.data import comparison_table_resource
     from plc_ctrl.model.workspace import build_workspace
 
@@ -227,10 +227,10 @@ def bench_push(runs: list, path: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m plc_ctrl.commands.plots [OUTDIR]``: the README's model figures."""
+    """``python -m plc_ctrl.commands.plots [OUTDIR]``: the docs' model figures."""
     ap = argparse.ArgumentParser(
         prog="python -m plc_ctrl.commands.plots",
-        description="Render the README's model figures (workspace, anisotropy, normalised stiffness, torsion, "
+        description="Render the docs' model figures (workspace, anisotropy, normalised stiffness, torsion, "
                     "force-deflection) as PNG files into OUTDIR. Needs the plots extra: pip install -e '.[plots]'.")
     ap.add_argument("outdir", nargs="?", default="docs", metavar="OUTDIR",
                     help="directory to write the PNG files into, made if missing (default: docs)")

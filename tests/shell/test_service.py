@@ -69,6 +69,7 @@ def test_the_robot_dbc_names_every_node(tmp_path):
                                           "right_j1", "right_j2", "right_j3", "right_shaft"}
 
 
+@pytest.mark.slow
 def test_replay_of_our_own_recording_agrees_on_every_tick(recording, capsys):
     rec, result = recording
     assert plc(["replay", str(rec), "--json"]) == 0

@@ -15,6 +15,8 @@ from plc_ctrl.control.tasks import load_task
 
 from tests.conftest import CONFIG_DIR, assert_angles_equal, config_path, lockstep
 
+pytestmark = pytest.mark.slow  # (one pipe insertion, shared: ~14 s)
+
 SCENARIO = CONFIG_DIR / "scenarios" / "pipe_insert.yaml"
 TASK = CONFIG_DIR / "tasks" / "pipe_insert_and_screw.yaml"
 
@@ -70,7 +72,6 @@ def insert_and_screw():
     return cfg, r, session.sim.chains["pipe"], chk
 
 
-@pytest.mark.slow
 def test_insert_and_screw_ends_seated_with_the_rear_uncertain_and_the_front_right(insert_and_screw):
     cfg, r, plant, chk = insert_and_screw
     assert r["state"] == "STOPPED" and r["fault"] is None
