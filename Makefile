@@ -30,11 +30,11 @@ demo: $(STAMP)
 	$(VENV)/bin/plcd --config config/five_unit_arm.yaml --sim --run config/tasks/arm_reconfigure.yaml
 
 test: $(STAMP)
-	$(PY) -m pytest -n $(WORKERS)
+	$(PY) -m pytest -n $(WORKERS) --dist loadgroup
 
 # the quick loop while editing: every test but the slow ones (pytest -m slow runs those alone)
 test-fast: $(STAMP)
-	$(PY) -m pytest -m 'not slow' -n $(WORKERS)
+	$(PY) -m pytest -m "not slow" -n $(WORKERS) --dist loadgroup
 
 # the docs site in site/ (mkdocs-material); --strict: a broken link or anchor, or a page not in the nav, fails it
 docs: $(STAMP)

@@ -116,3 +116,19 @@ class RealtimeDaemon:
                 self.proc.kill()
         assert self.proc.returncode == 0, err
         return json.loads(out)
+
+
+# Test files that start a real-time plcd (its watchdogs trip at 100 ms): under pytest-xdist
+# (--dist loadgroup) they share one worker, so two real-time daemons never starve each other on
+# a two-core machine; the other worker runs the rest beside them.
+REALTIME_FILES = {"tests/commands/test_one_line_commands.py", "tests/control/test_latches_and_limits.py",
+                  "tests/io/test_unixbus.py", "tests/shell/test_api.py", "tests/shell/test_daemon_keeps_its_robot.py",
+                  "tests/shell/test_foxglove_view.py", "tests/shell/test_plcd_options.py",
+                  "tests/shell/test_service.py", "tests/shell/test_realtime.py", "tests/tasks/test_end_to_end.py",
+                  "tests/tasks/test_estimate_honesty.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if Path(item.fspath).resolve().relative_to(ROOT).as_posix() in REALTIME_FILES:
+            item.add_marker(pytest.mark.xdist_group("realtime"))

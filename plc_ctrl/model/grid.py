@@ -97,6 +97,16 @@ class NearMask:
         return inside & (self.bits[flat >> 3] & self._bit[flat & 7] != 0), flat
 
 
+def _cell_for_one_point_each(span_mm: np.ndarray, n_points: int) -> float:
+    """About one point per cell, over the dimensions the points span: a planar or straight
+    workspace (a chain whose first unit is straight) would otherwise get cells of its flat
+    extent's cube root, and a grid of billions of cells."""
+    live = span_mm > 1e-6 * max(float(span_mm.max()), 1e-9)
+    if not live.any():
+        return 1.0
+    return max(float(np.prod(span_mm[live]) / n_points) ** (1.0 / int(live.sum())), 1e-6)
+
+
 class CellIndex:
     """Points bucketed in cubic cells, for exact single-target nearest queries.
 
@@ -114,8 +124,8 @@ class CellIndex:
         pts = np.asarray(points, float).reshape(-1, 3)
         lo, hi = pts.min(0), pts.max(0)
         extent = np.maximum(hi - lo, 1e-9)
-        if cell_mm is None:  # about one point per cell of the bounding box
-            cell_mm = max(float(np.prod(extent) / len(pts)) ** (1.0 / 3.0), 1e-6)
+        if cell_mm is None:
+            cell_mm = _cell_for_one_point_each(hi - lo, len(pts))
         h = float(cell_mm)
         self.cell_mm, self.inv_h = h, 1.0 / h
         self.points, self.tree = pts, tree
