@@ -20,11 +20,13 @@ from plc_ctrl.control.states import (
 
 
 def outcomes(make, states, triggers, by_name):
-    """For every (state, trigger): the state it ends in, the states recorded, or the machine's error."""
+    """For every (state, trigger): the state it ends in, the states recorded, or the machine's error.
+    One machine for every pair (a model holds only its state and history, both set afresh each
+    time): building one a pair cost 1600 builds and 11 s."""
     out = {}
+    machine, model = make()
     for st in states:
         for tr in triggers:
-            machine, model = make()
             machine.set_state(st, model)
             model.history = []
             try:
