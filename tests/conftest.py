@@ -119,20 +119,17 @@ class RealtimeDaemon:
 
 
 # Test files that start a real-time plcd (its watchdogs trip at 100 ms): under pytest-xdist
-# (--dist loadgroup) each group runs on one worker, so at most two real-time daemons run at once
-# on a two-core machine (one a worker), split so the two groups take about as long.
-REALTIME_GROUPS = {
-    "realtime-a": {"tests/shell/test_daemon_keeps_its_robot.py", "tests/tasks/test_end_to_end.py",
-                   "tests/tasks/test_estimate_honesty.py", "tests/io/test_unixbus.py"},
-    "realtime-b": {"tests/commands/test_one_line_commands.py", "tests/control/test_latches_and_limits.py",
-                   "tests/shell/test_api.py", "tests/shell/test_foxglove_view.py", "tests/shell/test_plcd_options.py",
-                   "tests/shell/test_service.py", "tests/shell/test_realtime.py"},
-}
-GROUP_OF_FILE = {f: group for group, files in REALTIME_GROUPS.items() for f in files}
+# (--dist loadgroup) they share one worker, so two real-time daemons never starve each other on
+# a two-core machine; the other worker runs the rest beside them. (Two groups, two daemons at once,
+# were 20 s faster and once let a --sim-process run fall behind: robustness first.)
+REALTIME_FILES = {"tests/commands/test_one_line_commands.py", "tests/control/test_latches_and_limits.py",
+                  "tests/io/test_unixbus.py", "tests/shell/test_api.py", "tests/shell/test_daemon_keeps_its_robot.py",
+                  "tests/shell/test_foxglove_view.py", "tests/shell/test_plcd_options.py",
+                  "tests/shell/test_service.py", "tests/shell/test_realtime.py", "tests/tasks/test_end_to_end.py",
+                  "tests/tasks/test_estimate_honesty.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        group = GROUP_OF_FILE.get(Path(item.fspath).resolve().relative_to(ROOT).as_posix())
-        if group:
-            item.add_marker(pytest.mark.xdist_group(group))
+        if Path(item.fspath).resolve().relative_to(ROOT).as_posix() in REALTIME_FILES:
+            item.add_marker(pytest.mark.xdist_group("realtime"))
