@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 
-import pytest
-
 from plc_ctrl.commands import plans
 from plc_ctrl.commands.cli import build_parser
 from tests.conftest import CONFIG_DIR
@@ -73,10 +71,9 @@ def test_the_json_is_the_dry_runs_plan(capsys):
 
 
 def test_plc_check_task_is_this_command(capsys):
-    """Active once plc_ctrl/commands/cli.py registers check-task by plans.register_check_task."""
+    """plc check-task is plans.check_task, registered by plans.register_check_task."""
     choices = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
-    if choices["check-task"].get_default("func") is not plans.check_task:
-        pytest.skip("cli.py still registers its own check-task (wire plans.register_check_task there)")
+    assert choices["check-task"].get_default("func") is plans.check_task
     from plc_ctrl.commands import cli
 
     task = str(TASKS / "gripper_fingertip.yaml")

@@ -32,6 +32,7 @@ from plc_ctrl.shell.foxglove_view import (TOPICS, FoxgloveView, ViewError, foxgl
 from plc_ctrl.shell.live import telemetry
 from plc_ctrl.shell.recording import RecordTap, record_sample
 from plc_ctrl.shell.session import Session, SessionOptions, run_lockstep
+from tests.shell.test_api import until
 from tests.conftest import assert_angles_equal, config_path
 
 pytest.importorskip("foxglove", reason="the live view needs the Foxglove SDK: pip install 'foxglove-sdk>=0.30,<0.31'")
@@ -42,16 +43,6 @@ WAIT_S = 30.0  # bounds, not expectations
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 GREEN = {"r": 0.2, "g": 0.7, "b": 0.3, "a": 1.0}
-
-
-def until(check, timeout_s: float = WAIT_S, every_s: float = 0.01):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = check()
-        if got:
-            return got
-        time.sleep(every_s)
-    pytest.fail(f"not within {timeout_s} s: {check}")
 
 
 class Viewer:
@@ -383,24 +374,13 @@ def test_a_missing_sdk_is_one_line_naming_the_pip_install(monkeypatch):
         FoxgloveView(load_config(ARM), "127.0.0.1:0")
 
 
-def _plcd_has_the_flag() -> bool:
-    from plc_ctrl.shell import daemon
-
-    return "--foxglove" in daemon.build_parser().format_help()
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-needs_the_flag = pytest.mark.skipif(not _plcd_has_the_flag(),
-                                    reason="plcd has no --foxglove yet (plc_ctrl/shell/daemon.py)")
-
-
 @pytest.mark.slow
-@needs_the_flag
 @pytest.mark.parametrize("fed_by", ["telemetry", "recording"])
 def test_plcd_serves_the_live_view_from_its_service_process(tmp_path, fed_by):
     """A real-time plcd --sim --foxglove (fed by the API's telemetry, or with --record by the
@@ -450,7 +430,6 @@ def _connect(port: int) -> Viewer | None:
         return None
 
 
-@needs_the_flag
 def test_plcd_refuses_a_live_view_it_cannot_serve_in_one_line(tmp_path):
     import subprocess
     import sys
